@@ -1,0 +1,1 @@
+"""Readers and writers: the only place in ``services`` that touches files (besides explicit export functions)."""

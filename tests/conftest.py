@@ -1,0 +1,32 @@
+"""Shared fixtures: the real data folder beside the project, fixed random generators."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def shared_data_dir() -> Path | None:
+    """``POSETRELLIS_DATA`` if set, else ``../shared/data`` beside the repository, if it exists."""
+    env = os.environ.get("POSETRELLIS_DATA")
+    path = Path(env) if env else REPO.parent / "shared" / "data"
+    return path if path.is_dir() else None
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    """The real data folder (see ../shared/data/README.md); tests that need it skip without it."""
+    path = shared_data_dir()
+    if path is None:
+        pytest.skip("real data folder not found: set POSETRELLIS_DATA or place shared/data beside the repo")
+    return path
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)
