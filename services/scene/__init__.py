@@ -1,0 +1,1 @@
+"""Synthetic benchmark scenes: detailed actors, backgrounds from real footage, rendering, sequence writing."""

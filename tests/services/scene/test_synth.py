@@ -1,0 +1,137 @@
+import json
+
+import numpy as np
+import pytest
+
+from services.body.model import BodyModel, forward_kinematics
+from services.io.sequence import load_sequence
+from services.scene.synth import (
+    STATION12_RECIPES,
+    SynthOptions,
+    plan_sequences,
+    read_split,
+    write_sequences,
+)
+
+
+@pytest.fixture(scope="module")
+def smoke(tmp_path_factory):
+    out = tmp_path_factory.mktemp("smoke")
+    write_sequences(SynthOptions(preset="smoke", seed=3, seconds=0.5), out)
+    return out / "smoke_000"
+
+
+def test_smoke_sequence_is_valid_and_complete(smoke):
+    seq = load_sequence(smoke)
+    assert seq.n_frames == 10 and seq.rig.fps == 20.0 and seq.cameras == ["cam0", "cam1", "cam2"]
+    assert seq.has_masks and seq.groundtruth is not None
+    assert seq.read_frame("cam1", 0).shape == (480, 640, 3)
+    assert (smoke / "frames" / "cam0" / "000000.jpg").is_file()
+    assert not list(smoke.parent.glob(".*"))  # no temporary folders left
+
+
+def test_ground_truth_joints_project_inside_the_true_person_mask_in_every_view(smoke):
+    seq = load_sequence(smoke)
+    for i in seq.indices:
+        joints = seq.groundtruth.people(i)[0]
+        for cam in seq.rig.cameras:
+            mask = seq.read_mask(cam.name, i)
+            uv = cam.project(joints)
+            inside = cam.in_image(uv)
+            assert inside.all(), (i, cam.name)
+            cols, rows = np.round(uv).astype(int).T
+            assert mask[rows, cols].all(), (i, cam.name, np.flatnonzero(~mask[rows, cols]))
+
+
+def test_groundtruth_angles_reproduce_the_groundtruth_joints(smoke):
+    doc = json.loads((smoke / "groundtruth_angles.json").read_text())
+    gt = json.loads((smoke / "groundtruth.json").read_text())
+    body = BodyModel(**{k: tuple(v) if isinstance(v, list) else v for k, v in doc["people"][0]["body"].items()})
+    for fa, fg in zip(doc["frames"], gt["frames"], strict=True):
+        angles = np.array(fa["people"][0]["angles"])
+        root = np.array(fa["people"][0]["root"])
+        assert np.all(np.abs(angles) <= np.pi + 1e-9)
+        np.testing.assert_allclose(forward_kinematics(angles, root, body)[0], fg["people"][0]["positions"], atol=1e-9)
+
+
+def test_the_same_seed_gives_the_same_sequence(smoke, tmp_path):
+    write_sequences(SynthOptions(preset="smoke", seed=3, seconds=0.5), tmp_path)
+    again = tmp_path / "smoke_000"
+    for name in ("groundtruth.json", "groundtruth_angles.json", "calibration.json"):
+        assert (again / name).read_bytes() == (smoke / name).read_bytes(), name
+    for cam in ("cam0", "cam1", "cam2"):
+        for i in (0, 9):
+            assert (again / "frames" / cam / f"{i:06d}.jpg").read_bytes() == (
+                smoke / "frames" / cam / f"{i:06d}.jpg"
+            ).read_bytes()
+            assert (again / "masks" / cam / f"{i:06d}.png").read_bytes() == (
+                smoke / "masks" / cam / f"{i:06d}.png"
+            ).read_bytes()
+    other = tmp_path / "other"
+    write_sequences(SynthOptions(preset="smoke", seed=4, seconds=0.5), other)
+    assert (other / "smoke_000" / "groundtruth.json").read_bytes() != (smoke / "groundtruth.json").read_bytes()
+
+
+def test_a_failure_leaves_nothing_half_written(tmp_path, monkeypatch):
+    import services.scene.synth as synth
+
+    def boom(*args, **kwargs):
+        folder = args[1]
+        (folder / "frames").mkdir(parents=True)
+        raise RuntimeError("renderer died")
+
+    monkeypatch.setattr(synth, "render_sequence", boom)
+    with pytest.raises(RuntimeError, match="renderer died"):
+        write_sequences(SynthOptions(preset="smoke", seconds=0.2), tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_options_are_checked():
+    with pytest.raises(ValueError, match="unknown preset"):
+        SynthOptions(preset="nope")
+    with pytest.raises(ValueError, match="--seconds"):
+        SynthOptions(seconds=0)
+    with pytest.raises(ValueError, match="--people"):
+        SynthOptions(people=0)
+
+
+def test_station12_needs_motion_capture():
+    with pytest.raises(ValueError, match="needs the motion-capture clips"):
+        plan_sequences(SynthOptions(preset="station12", data_dir=None))
+
+
+def test_station12_plan_uses_benchmark_clips_with_turns_and_gestures(shared_data):
+    plans = plan_sequences(SynthOptions(preset="station12", seed=0, data_dir=shared_data))
+    assert len(plans) == len(STATION12_RECIPES) == 12
+    bench = {p.rsplit("/", 1)[-1] for p in read_split()["benchmark"]}
+    full_turns = 0
+    for plan in plans:
+        assert 9.0 <= plan.n_frames / 20.0 <= 14.0
+        assert set(plan.clips[0]) <= bench
+        phi = plan.motions[0].angles[:, 0]
+        full_turns += bool(np.ptp(phi) >= 2 * np.pi)
+    assert full_turns >= 2
+    # placed in the area, every ground-truth joint is seen by every camera
+    from services.geometry.rigs import default_rig
+    from services.scene.actor import pose_actor, random_actor
+    from services.scene.synth import place_people
+
+    rig = default_rig()
+    for plan in plans:
+        m = place_people(plan.motions, np.random.default_rng(plan.seed), plan.n_frames)[0]
+        assert np.linalg.norm(m.pelvis[:, :2], axis=1).max() < 1.8, plan.name
+        actor = random_actor(1, detail="low")
+        joints = pose_actor(actor.shape, m, mesh=actor.mesh).joints.reshape(-1, 3)
+        for cam in rig.cameras:
+            assert cam.in_image(cam.project(joints)).all(), (plan.name, cam.name)
+    # reproducible from the seed
+    again = plan_sequences(SynthOptions(preset="station12", seed=0, data_dir=shared_data))
+    np.testing.assert_array_equal(again[5].motions[0].angles, plans[5].motions[0].angles)
+
+
+def test_train_plan_uses_every_training_clip_once(shared_data):
+    plans = plan_sequences(SynthOptions(preset="train", seed=0, data_dir=shared_data, seconds=2.0))
+    used = [c for p in plans for c in p.clips[0]]
+    train = [p.rsplit("/", 1)[-1] for p in read_split()["train"]]
+    assert sorted(used) == sorted(train)
+    assert all(p.n_frames <= 40 for p in plans)
