@@ -1,0 +1,228 @@
+"""``posetrellis library``: build and inspect exemplar libraries (paper section 3.4)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+from services.cli.errors import CliError
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("library", help="build and inspect exemplar libraries for hypothesis generation")
+    lsub = p.add_subparsers(dest="library_command", metavar="ACTION", parser_class=type(p))
+    lsub.required = True
+
+    b = lsub.add_parser(
+        "build",
+        help="build an exemplar library (pose grid, silhouettes, clusters, template tree, thresholds)",
+        description=(
+            "Enumerate the discretised poses, prune impossible and self-colliding ones, render orthographic "
+            "silhouettes per viewing elevation, cluster them into exemplars, organise those in a 4-level template "
+            "tree and train its thresholds. Shards are built in parallel, written beside --out and skipped when "
+            "present, so an interrupted build resumes where it stopped."
+        ),
+    )
+    b.add_argument(
+        "--preset", choices=("tiny", "default", "paper"), default="default", help="parameter preset (default: default)"
+    )
+    b.add_argument("--out", required=True, metavar="DIR", help="library folder to write (conventionally *.ptlib)")
+    b.add_argument("--workers", type=int, default=None, help="processes (default: all cores)")
+    b.add_argument("--elevations", metavar="DEG,DEG", help="viewing elevations of the exemplar sets, degrees")
+    b.add_argument(
+        "--rig",
+        metavar="CALIBRATION",
+        help="choose the elevations for this rig (calibration.json or a sequence folder)",
+    )
+    b.add_argument("--params", metavar="JSON", help="a JSON file of library parameters overriding the preset's")
+    b.add_argument(
+        "--estimate",
+        action="store_true",
+        help="count the full pose enumeration and pruning, time one shard, and extrapolate the build "
+        "instead of building",
+    )
+    b.add_argument("--shard", type=int, metavar="INDEX", help="build only this shard (for distributed builds)")
+    b.add_argument("--keep-shards", action="store_true", help="keep the shard files after the merge")
+    b.add_argument("--no-progress", action="store_true", help="no progress bars")
+    b.set_defaults(handler=_build)
+
+    i = lsub.add_parser("info", help="print a library's header: parameters, counts, thresholds, training")
+    i.add_argument("path", metavar="DIR")
+    i.add_argument("--verify", action="store_true", help="recompute the content hash")
+    i.add_argument("--json", action="store_true", help="print the header as JSON")
+    i.set_defaults(handler=_info)
+
+
+def _params(args: argparse.Namespace) -> Any:
+    from services.hypotheses.library import LibraryParams, preset
+
+    params = preset(args.preset)
+    if args.params:
+        try:
+            doc = json.loads(Path(args.params).read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise CliError(f"--params {args.params}: {exc}") from None
+        if not isinstance(doc, dict):
+            raise CliError(f"--params {args.params}: expected a JSON object")
+        d = params.to_dict()
+        d.update(doc)
+        params = LibraryParams.from_dict(d)
+    if args.elevations and args.rig:
+        raise CliError("give --elevations or --rig, not both")
+    if args.elevations:
+        try:
+            els = tuple(float(x) for x in args.elevations.split(",") if x.strip())
+        except ValueError:
+            raise CliError(f"--elevations must be comma-separated degrees, got {args.elevations!r}") from None
+        params = params.with_elevations(els)
+    if args.rig:
+        from services.hypotheses.rigs import elevations_for_rig
+        from services.io.calibration import read_calibration
+
+        path = Path(args.rig)
+        if path.is_dir():
+            path = path / "calibration.json"
+        params = params.with_elevations(elevations_for_rig(read_calibration(path)))
+    return params
+
+
+def _build(args: argparse.Namespace) -> int:
+    from services.hypotheses.build import build_library
+
+    if args.workers is not None and args.workers < 1:
+        raise CliError(f"--workers must be at least 1, got {args.workers}")
+    params = _params(args)
+    if args.estimate:
+        return _estimate(params, args)
+    if args.shard is not None:
+        return _one_shard(params, args)
+    t0 = time.perf_counter()
+    lib = build_library(
+        params, args.out, workers=args.workers, progress=not args.no_progress, keep_shards=args.keep_shards
+    )
+    c = lib.header["counts"]
+    print(
+        f"library {lib.id} ({params.preset}): {c['poses']:,} poses, {c['exemplars']:,} exemplars in "
+        f"{len(lib.sets)} elevation set(s) {', '.join(f'{e:g}' for e in params.elevations_deg)} deg; "
+        f"{time.perf_counter() - t0:.1f} s -> {args.out}"
+    )
+    for s in lib.header["elevation_sets"]:
+        v = s.get("validation", {})
+        grid_cm = 100 * v.get("nearest_grid_error_m", float("nan"))
+        recall = (
+            f", held-out: true exemplar in the best {v['n_best']} {v['true_leaf_recall']:.2f}, best pose "
+            f"{100 * v['pose_error_m']:.1f} cm (nearest grid pose {grid_cm:.1f})"
+            if v and v.get("pose_error_m") is not None
+            else ""
+        )
+        print(
+            f"  {s['elevation_deg']:g} deg: {s['n_exemplars']:,} exemplars, nodes per level "
+            f"{s['nodes_per_level']}, thresholds {[round(t, 2) for t in s['thresholds_px'][:3]]} px{recall}"
+        )
+    return 0
+
+
+def _one_shard(params: Any, args: argparse.Namespace) -> int:
+    from services.hypotheses.build import build_shard, make_grid, plan_shards, shard_dir, shard_to_bytes
+    from services.io.files import atomic_write_bytes
+
+    grid = make_grid(params)
+    specs = plan_shards(params, grid.n_poses)
+    if not 0 <= args.shard < len(specs):
+        raise CliError(f"--shard must be in 0..{len(specs) - 1} for these parameters, got {args.shard}")
+    path = shard_dir(args.out, params) / f"shard-{args.shard:05d}.npz"
+    t0 = time.perf_counter()
+    atomic_write_bytes(path, shard_to_bytes(build_shard(params, grid, specs[args.shard])))
+    print(f"shard {args.shard} of {len(specs)} in {time.perf_counter() - t0:.1f} s -> {path}")
+    return 0
+
+
+def _estimate(params: Any, args: argparse.Namespace) -> int:
+    """Count the full enumeration and pruning; time one shard and its merge work; extrapolate."""
+    import numpy as np
+
+    from services.hypotheses.build import ShardSpec, build_shard, count_poses, merge_work, plan_shards
+    from services.hypotheses.grid import HEAD, TORSO_TILT, PoseGrid, body_configurations
+
+    t0 = time.perf_counter()
+    counts = count_poses(params)
+    t_count = time.perf_counter() - t0
+    n_sets = len(params.elevations_deg)
+    print(
+        f"{params.preset}: pose grid {counts['grid']:,}, anatomically plausible {counts['plausible']:,}, "
+        f"collision-free {counts['valid']:,} (enumerated and pruned in {t_count:.1f} s)"
+    )
+    # the sample shard comes from the grid with the torso tilt and head at their middle states (the full
+    # table of a large grid need not fit in memory); the arms, which make most of the silhouettes, are the same
+    states = params.angle_states()
+    for i in (*TORSO_TILT, *HEAD):
+        states[i] = states[i][[len(states[i]) // 2]]
+    cfg = body_configurations(states, tolerance=params.collision_tolerance)
+    grid = PoseGrid(states=tuple(states), configs=cfg.states)  # type: ignore[arg-type]
+    sample = min(params.shard_poses, 20000, grid.n_poses)
+    start = int(np.random.default_rng(params.seed).integers(0, max(1, grid.n_poses - sample)))
+    spec = ShardSpec(0, 0, start, start + sample)
+    t1 = time.perf_counter()
+    shard = build_shard(params, grid, spec)
+    t_shard = time.perf_counter() - t1
+    rate = sample / t_shard
+    n_ex = len(shard["ex_pose"])
+    t_merge = merge_work(params, shard)
+    total_poses = counts["valid"] * n_sets
+    cores = args.workers or os.cpu_count() or 1
+    shard_s = total_poses / rate
+    merge_in = math.ceil(total_poses * n_ex / sample)
+    merge_s = t_merge / max(n_ex, 1) * merge_in
+    print(
+        f"one shard: {sample:,} poses in {t_shard:.1f} s ({rate:,.0f} poses/s on one core), "
+        f"{n_ex:,} shard exemplars ({n_ex / sample:.3f} per pose); their merge work {t_merge:.1f} s"
+    )
+    print(
+        f"extrapolated (linear in the measured rates): {len(plan_shards(params, counts['valid'])):,} shards over "
+        f"{n_sets} elevation set(s), {shard_s / 3600:.1f} core-hours = {shard_s / cores / 3600:.1f} h on {cores} "
+        f"core(s); about {merge_in:,} shard exemplars enter the merge, {merge_s / 3600:.1f} h of merge work "
+        "(at least: nearest neighbours and k-means grow faster than linearly)"
+    )
+    return 0
+
+
+def _info(args: argparse.Namespace) -> int:
+    from services.hypotheses.library import load_library, read_header
+
+    header = read_header(args.path)
+    if args.verify:
+        load_library(args.path, verify=True)
+    if args.json:
+        print(json.dumps(header, indent=2))
+        return 0
+    c = header["counts"]
+    p = header["params"]
+    print(
+        f"library {header['content_hash'][:16]} ({p['preset']}, format {header['format_version']})"
+        + (" - content hash verified" if args.verify else "")
+    )
+    print(
+        f"  {c['poses']:,} poses ({c['headings']} headings x {c['body_configurations']:,} body configurations), "
+        f"{c['exemplars']:,} exemplars, {p['pixels_per_metre']:g} px/m"
+    )
+    for s in header["elevation_sets"]:
+        v = s.get("validation", {})
+        print(
+            f"  {s['elevation_deg']:g} deg: {s['n_exemplars']:,} exemplars, nodes per level {s['nodes_per_level']}, "
+            f"thresholds {[round(t, 2) for t in s['thresholds_px'][:3]]} px"
+            + (
+                f", held-out: true exemplar in the best {v['n_best']} {v['true_leaf_recall']:.2f}, best pose "
+                f"{100 * v['pose_error_m']:.1f} cm"
+                if v and v.get("pose_error_m") is not None
+                else ""
+            )
+        )
+    if "build" in header:
+        b = header["build"]
+        print(f"  built in {b['seconds_total']:.0f} s with {b['workers']} worker(s)")
+    return 0

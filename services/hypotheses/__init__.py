@@ -1,0 +1,31 @@
+"""Single-view hypothesis generation (paper section 3.4): the exemplar library, its 4-level template tree,
+hierarchical chamfer matching and 3D candidates.
+
+Entry points: :func:`generate_candidates` (the job pipeline), :func:`load_library` / :func:`build_library`,
+:class:`HypothesisConfig` and :class:`LibraryParams` (every parameter), :class:`CrossViewTable`. See
+``services/hypotheses/README.md``.
+"""
+
+from services.hypotheses.build import build_library, build_shard, merge_shards, plan_shards
+from services.hypotheses.candidates import Candidates, CrossViewTable, generate_candidates
+from services.hypotheses.config import HypothesisConfig
+from services.hypotheses.library import PRESETS, Library, LibraryParams, load_library, preset, save_library
+from services.hypotheses.rigs import elevations_for_rig
+
+__all__ = [
+    "PRESETS",
+    "Candidates",
+    "CrossViewTable",
+    "HypothesisConfig",
+    "Library",
+    "LibraryParams",
+    "build_library",
+    "build_shard",
+    "elevations_for_rig",
+    "generate_candidates",
+    "load_library",
+    "merge_shards",
+    "plan_shards",
+    "preset",
+    "save_library",
+]

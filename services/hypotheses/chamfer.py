@@ -1,0 +1,474 @@
+"""Chamfer distances between edge templates and distance-transformed images (compiled with numba).
+
+The (directed, truncated) chamfer distance of a template ``T`` placed at ``p`` in an image with
+edge set ``E`` is ``D_c = (1/|T|) sum_t min(DT_E(p + t), tau)``: the mean distance (pixels) from the
+template's points to the nearest image edge, each capped at ``tau`` so that a few missing edges do
+not dominate (Gavrila & Philomin 1999; the paper's section 3.4). Template points falling outside
+the image count ``tau``.
+
+Templates are point lists relative to their reference point (the torso centre), stored for many
+templates at once in CSR form: template ``i`` is ``pts[ptr[i]:ptr[i + 1]]``, rows ``(dx, dy)``.
+Positions are the reference point's ``(x, y) = (col, row)`` in the image.
+
+Every compiled kernel here has a plain numpy reference (``*_reference``) that the tests compare
+it with.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+FloatImage = NDArray[np.float32]
+IntArray = NDArray[np.int64]
+
+DT_QUANT = 16.0
+"""Sub-pixel steps per pixel of the uint8 distance images used when clustering."""
+
+
+def distance_transform(edges: NDArray[np.bool_]) -> FloatImage:
+    """Euclidean distance (pixels) from every pixel to the nearest edge pixel; ``(H, W)`` float32.
+
+    Without any edge pixel, every distance is the image diagonal.
+    """
+    e = np.asarray(edges, dtype=bool)
+    if e.ndim != 2:
+        raise ValueError(f"edges must be a 2-D image, got shape {e.shape}")
+    if not e.any():
+        return np.full(e.shape, float(np.hypot(*e.shape)), dtype=np.float32)
+    src = np.where(e, 0, 255).astype(np.uint8)
+    out: FloatImage = np.asarray(cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE), dtype=np.float32)
+    return out
+
+
+def points_image(pts: NDArray[np.int16], cx: int, cy: int, width: int, height: int) -> NDArray[np.bool_]:
+    """Draw template points ``(n, 2)`` relative to ``(cx, cy)`` into a ``(height, width)`` bool image."""
+    img = np.zeros((height, width), dtype=bool)
+    x = pts[:, 0].astype(np.int64) + cx
+    y = pts[:, 1].astype(np.int64) + cy
+    ok = (x >= 0) & (x < width) & (y >= 0) & (y < height)
+    img[y[ok], x[ok]] = True
+    return img
+
+
+@numba.njit(cache=True, nogil=True)
+def _capped_dts(
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    ids: IntArray,
+    cx: int,
+    cy: int,
+    table: NDArray[np.uint8],
+    out: NDArray[np.uint8],
+) -> None:
+    n, height, width = out.shape
+    r = (table.shape[0] - 1) // 2
+    cap = table.max()
+    for k in range(n):
+        img = out[k]
+        img[:, :] = cap
+        i = ids[k]
+        for q in range(ptr[i], ptr[i + 1]):
+            x = cx + pts[q, 0]
+            y = cy + pts[q, 1]
+            for dy in range(-r, r + 1):
+                yy = y + dy
+                if yy < 0 or yy >= height:
+                    continue
+                for dx in range(-r, r + 1):
+                    xx = x + dx
+                    if xx < 0 or xx >= width:
+                        continue
+                    d = table[dy + r, dx + r]
+                    if d < img[yy, xx]:
+                        img[yy, xx] = d
+
+
+def quantised_dts(
+    ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, cx: int, cy: int, width: int, height: int, cap: float
+) -> NDArray[np.uint8]:
+    """Distance images of templates, capped at ``cap`` pixels and stored in 1/16 pixel: ``(n, H, W)`` uint8.
+
+    The exact Euclidean distance to the nearest template point, computed by stamping a disc of
+    radius ``cap`` around every point (compiled); :func:`quantised_dts_reference` does the same
+    with OpenCV's exact distance transform.
+    """
+    if not 0 < cap * DT_QUANT <= 255:
+        raise ValueError(f"cap must be in (0, {255 / DT_QUANT:g}] pixels, got {cap}")
+    r = int(np.ceil(cap))
+    g = np.arange(-r, r + 1, dtype=np.float64)
+    table = np.rint(np.minimum(np.hypot(g[None, :], g[:, None]), cap) * DT_QUANT).astype(np.uint8)
+    out = np.empty((len(ids), height, width), dtype=np.uint8)
+    _capped_dts(
+        np.ascontiguousarray(ptr, dtype=np.int64),
+        np.ascontiguousarray(pts, dtype=np.int16),
+        np.ascontiguousarray(ids, dtype=np.int64),
+        int(cx),
+        int(cy),
+        table,
+        out,
+    )
+    return out
+
+
+def quantised_dts_reference(
+    ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, cx: int, cy: int, width: int, height: int, cap: float
+) -> NDArray[np.uint8]:
+    """:func:`quantised_dts` through :func:`distance_transform` (for tests)."""
+    out = np.empty((len(ids), height, width), dtype=np.uint8)
+    for k, i in enumerate(np.asarray(ids, dtype=np.int64)):
+        dt = distance_transform(points_image(pts[ptr[i] : ptr[i + 1]], cx, cy, width, height))
+        out[k] = np.rint(np.minimum(dt, cap) * DT_QUANT).astype(np.uint8)
+    return out
+
+
+# -- template-at-position scores -----------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True)
+def _score_pairs(
+    dt: NDArray[np.float32],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    tpl: IntArray,
+    xs: IntArray,
+    ys: IntArray,
+    tau: float,
+    limit: float,
+    out: NDArray[np.float64],
+) -> None:
+    height, width = dt.shape
+    for k in range(tpl.shape[0]):
+        t = tpl[k]
+        a, b = ptr[t], ptr[t + 1]
+        n = b - a
+        if n == 0:
+            out[k] = tau
+            continue
+        budget = limit * n
+        x0, y0 = xs[k], ys[k]
+        s = 0.0
+        stopped = False
+        for i in range(a, b):
+            u = x0 + pts[i, 0]
+            v = y0 + pts[i, 1]
+            if 0 <= u < width and 0 <= v < height:
+                d = dt[v, u]
+                s += d if d < tau else tau
+            else:
+                s += tau
+            if s > budget:
+                stopped = True
+                break
+        out[k] = np.inf if stopped else s / n
+
+
+def score_pairs(
+    dt: FloatImage,
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    tpl: IntArray,
+    xs: IntArray,
+    ys: IntArray,
+    tau: float,
+    limit: float = np.inf,
+) -> NDArray[np.float64]:
+    """Chamfer distance of template ``tpl[k]`` at position ``(xs[k], ys[k])``, for every ``k``.
+
+    Parameters
+    ----------
+    dt : (H, W) float32 array
+        Distance transform of the image's edges (pixels).
+    ptr, pts : CSR templates (see the module docstring)
+    tpl, xs, ys : (K,) int arrays
+    tau : float
+        Truncation (pixels).
+    limit : float
+        Early termination: a pair whose distance certainly exceeds ``limit`` gets ``inf`` (its partial
+        sum already passed ``limit * |T|``); pairs at or below ``limit`` are exact.
+
+    Returns
+    -------
+    (K,) float64 array, pixels
+    """
+    out = np.empty(len(tpl), dtype=np.float64)
+    _score_pairs(
+        np.ascontiguousarray(dt, dtype=np.float32),
+        np.ascontiguousarray(ptr, dtype=np.int64),
+        np.ascontiguousarray(pts, dtype=np.int16),
+        np.ascontiguousarray(tpl, dtype=np.int64),
+        np.ascontiguousarray(xs, dtype=np.int64),
+        np.ascontiguousarray(ys, dtype=np.int64),
+        float(tau),
+        float(limit),
+        out,
+    )
+    return out
+
+
+def score_pairs_reference(
+    dt: FloatImage,
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    tpl: IntArray,
+    xs: IntArray,
+    ys: IntArray,
+    tau: float,
+) -> NDArray[np.float64]:
+    """:func:`score_pairs` (without early termination) in plain numpy."""
+    height, width = dt.shape
+    out = np.empty(len(tpl))
+    for k, t in enumerate(tpl):
+        p = pts[ptr[t] : ptr[t + 1]].astype(np.int64)
+        if len(p) == 0:
+            out[k] = tau
+            continue
+        u, v = xs[k] + p[:, 0], ys[k] + p[:, 1]
+        inside = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        d = np.full(len(p), float(tau))
+        d[inside] = np.minimum(dt[v[inside], u[inside]], tau)
+        out[k] = d.mean()
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _score_window(
+    dt: NDArray[np.float32],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    tpl: IntArray,
+    x0: int,
+    x1: int,
+    y0: int,
+    y1: int,
+    tau: float,
+    best: NDArray[np.float64],
+    best_x: IntArray,
+    best_y: IntArray,
+) -> None:
+    height, width = dt.shape
+    for k in range(tpl.shape[0]):
+        t = tpl[k]
+        a, b = ptr[t], ptr[t + 1]
+        n = b - a
+        bs = np.inf
+        bx = x0
+        by = y0
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                s = 0.0
+                for i in range(a, b):
+                    u = x + pts[i, 0]
+                    v = y + pts[i, 1]
+                    if 0 <= u < width and 0 <= v < height:
+                        d = dt[v, u]
+                        s += d if d < tau else tau
+                    else:
+                        s += tau
+                    if s >= bs * n:
+                        break
+                m = s / n if n > 0 else tau
+                if m < bs:
+                    bs = m
+                    bx = x
+                    by = y
+        best[k] = bs
+        best_x[k] = bx
+        best_y[k] = by
+
+
+def best_in_window(
+    dt: FloatImage,
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    tpl: IntArray,
+    window: tuple[int, int, int, int],
+    tau: float,
+) -> tuple[NDArray[np.float64], IntArray, IntArray]:
+    """Brute force: each template's best distance over every position of a window, step one pixel.
+
+    Parameters
+    ----------
+    window : (x0, x1, y0, y1)
+        Inclusive position range.
+
+    Returns
+    -------
+    best : (K,) float64, pixels
+    x, y : (K,) int64 arrays
+        The best position (the first in row-major order among equals).
+    """
+    x0, x1, y0, y1 = (int(v) for v in window)
+    k = len(tpl)
+    best = np.empty(k)
+    bx = np.empty(k, dtype=np.int64)
+    by = np.empty(k, dtype=np.int64)
+    _score_window(
+        np.ascontiguousarray(dt, dtype=np.float32),
+        np.ascontiguousarray(ptr, dtype=np.int64),
+        np.ascontiguousarray(pts, dtype=np.int16),
+        np.ascontiguousarray(tpl, dtype=np.int64),
+        x0,
+        x1,
+        y0,
+        y1,
+        float(tau),
+        best,
+        bx,
+        by,
+    )
+    return best, bx, by
+
+
+# -- template-to-template distances (clustering) --------------------------------------------------------------
+@numba.njit(cache=True, nogil=True)
+def _directed_q(dtq: NDArray[np.uint8], pts: NDArray[np.int16], a: int, b: int, cx: int, cy: int) -> float:
+    height, width = dtq.shape
+    cap = 255.0
+    s = 0.0
+    for i in range(a, b):
+        u = cx + pts[i, 0]
+        v = cy + pts[i, 1]
+        if 0 <= u < width and 0 <= v < height:
+            s += dtq[v, u]
+        else:
+            s += cap
+    return s / max(b - a, 1) / 16.0
+
+
+@numba.njit(cache=True, nogil=True)
+def symmetric_q(
+    dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], i: int, j: int, di: int, dj: int, cx: int, cy: int
+) -> float:
+    """Symmetric chamfer ``max(d(i->j), d(j->i))`` (pixels) of templates ``i`` and ``j`` at the same alignment.
+
+    ``dts[di]`` and ``dts[dj]`` are their quantised distance images (:func:`quantised_dts`).
+    """
+    d1 = _directed_q(dts[dj], pts, ptr[i], ptr[i + 1], cx, cy)
+    d2 = _directed_q(dts[di], pts, ptr[j], ptr[j + 1], cx, cy)
+    return max(d1, d2)
+
+
+def symmetric_reference(
+    ptr: IntArray, pts: NDArray[np.int16], i: int, j: int, cx: int, cy: int, width: int, height: int, cap: float
+) -> float:
+    """Symmetric capped chamfer of two templates, exactly (float distance images; for tests)."""
+
+    def directed(src: int, dst: int) -> float:
+        dt = np.minimum(distance_transform(points_image(pts[ptr[dst] : ptr[dst + 1]], cx, cy, width, height)), cap)
+        p = pts[ptr[src] : ptr[src + 1]].astype(np.int64)
+        u, v = p[:, 0] + cx, p[:, 1] + cy
+        ok = (u >= 0) & (u < width) & (v >= 0) & (v < height)
+        d = np.full(len(p), 255.0 / DT_QUANT)
+        d[ok] = dt[v[ok], u[ok]]
+        return float(d.mean())
+
+    return max(directed(i, j), directed(j, i))
+
+
+@numba.njit(cache=True, nogil=True)
+def leader_clusters(
+    order: IntArray,
+    knn: IntArray,
+    dts: NDArray[np.uint8],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    cx: int,
+    cy: int,
+    tau: float,
+) -> IntArray:
+    """Greedy leader clustering under the symmetric chamfer distance.
+
+    Items are visited in ``order``; an item not yet claimed becomes a leader and claims every
+    unclaimed item among its candidate neighbours ``knn[i]`` within ``tau`` pixels of it.
+
+    Parameters
+    ----------
+    order : (N,) int array
+        A permutation of the items.
+    knn : (N, k) int array
+        Candidate neighbours of each item (``-1`` for none); the item itself may be among them.
+    dts : (N, H, W) uint8
+        Quantised distance images of the items (:func:`quantised_dts`), in item order.
+
+    Returns
+    -------
+    (N,) int64 array
+        The leader of each item (leaders lead themselves).
+    """
+    n = order.shape[0]
+    leader = np.full(n, -1, dtype=np.int64)
+    for oi in range(n):
+        i = order[oi]
+        if leader[i] >= 0:
+            continue
+        leader[i] = i
+        for kk in range(knn.shape[1]):
+            j = knn[i, kk]
+            if j < 0 or leader[j] >= 0:
+                continue
+            if symmetric_q(dts, ptr, pts, i, j, i, j, cx, cy) <= tau:
+                leader[j] = i
+    return leader
+
+
+def leader_clusters_reference(
+    order: IntArray,
+    knn: IntArray,
+    dts: NDArray[np.uint8],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    cx: int,
+    cy: int,
+    tau: float,
+) -> IntArray:
+    """:func:`leader_clusters` in plain Python (for tests)."""
+
+    def directed(dtq: NDArray[np.uint8], src: int) -> float:
+        p = pts[ptr[src] : ptr[src + 1]].astype(np.int64)
+        u, v = p[:, 0] + cx, p[:, 1] + cy
+        h, w = dtq.shape
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        d = np.full(len(p), 255.0)
+        d[ok] = dtq[v[ok], u[ok]]
+        return float(d.sum() / max(len(p), 1) / DT_QUANT)
+
+    leader = np.full(len(order), -1, dtype=np.int64)
+    for i in order:
+        if leader[i] >= 0:
+            continue
+        leader[i] = i
+        for j in knn[i]:
+            if j < 0 or leader[j] >= 0:
+                continue
+            if max(directed(dts[j], i), directed(dts[i], j)) <= tau:
+                leader[j] = i
+    return leader
+
+
+@numba.njit(cache=True, nogil=True)
+def pairwise_q(
+    dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, cx: int, cy: int
+) -> NDArray[np.float64]:
+    """Symmetric chamfer between all pairs of templates ``ids`` (``dts`` in the order of ``ids``)."""
+    m = ids.shape[0]
+    out = np.zeros((m, m))
+    for a in range(m):
+        for b in range(a + 1, m):
+            d = symmetric_q(dts, ptr, pts, ids[a], ids[b], a, b, cx, cy)
+            out[a, b] = d
+            out[b, a] = d
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def row_q(
+    dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, a: int, cx: int, cy: int
+) -> NDArray[np.float64]:
+    """Symmetric chamfer from template ``ids[a]`` to every template of ``ids`` (``dts`` in the order of ``ids``)."""
+    m = ids.shape[0]
+    out = np.zeros(m)
+    for b in range(m):
+        if b != a:
+            out[b] = symmetric_q(dts, ptr, pts, ids[a], ids[b], a, b, cx, cy)
+    return out

@@ -1,0 +1,577 @@
+"""The exemplar library: parameters, presets, the in-memory form and the file format.
+
+File format (version 1)
+-----------------------
+A library is one folder (conventionally named ``*.ptlib``) holding ``header.json`` and one ``.npy``
+file per array, so that every array can be memory-mapped with ``np.load(path, mmap_mode="r")``::
+
+    header.json          {"format": "posetrellis-exemplar-library", "format_version": 1,
+                          "params": {...}, "content_hash": "<sha256>", "counts": {...},
+                          "elevation_sets": [{"elevation_deg", "thresholds_px", "training", ...}],
+                          "arrays": {"<name>": {"dtype", "shape"}}, "build": {...}}
+    grid_configs.npy     (n_configs, 12) uint8: state indices of angles 1..12 per body configuration
+    state_values.npy     (13, max_states) float64, radians, NaN padded: the angle states
+    e<k>_tpl_ptr.npy     (N + 1,) int64   exemplar k's template is e<k>_tpl_pts[ptr[k]:ptr[k + 1]]
+    e<k>_tpl_pts.npy     (M, 2) int16     silhouette contour points (dx, dy), pixels, relative to the
+                                          exemplar's reference point (the torso centre)
+    e<k>_ex_ref.npy      (N, 2) int16     the reference point within the exemplar's bounding box
+    e<k>_ex_pose.npy     (N,) int64       the pose id whose silhouette the exemplar is
+    e<k>_member_ptr.npy  (N + 1,) int64   exemplar k groups poses e<k>_members[ptr[k]:ptr[k + 1]]
+    e<k>_members.npy     (P,) int64       pose ids (every pose exactly once per elevation set)
+    e<k>_pose_exemplar.npy (P,) int32     the exemplar of each pose
+    e<k>_level_ptr.npy   (5,) int64       tree nodes of level l are level_ptr[l]:level_ptr[l + 1]
+    e<k>_node_tpl.npy    (n_nodes,) int64 the exemplar whose template a node matches with
+    e<k>_child_ptr.npy   (n_nodes + 1,) int64, e<k>_children.npy: children (node ids) of each node
+
+A pose id ``p`` is heading state ``p // n_configs`` and body configuration ``p % n_configs``
+(:class:`services.hypotheses.grid.PoseGrid`). Leaves (level 3) are the exemplars in order.
+
+``content_hash`` is the SHA-256 of the parameters and every array (name, dtype, shape, bytes); it
+identifies the library (its first 16 hex digits are the library id) and does not cover the
+``build`` section (timings, machine). A library is written to a temporary folder and renamed, so a
+reader never sees a half-written one.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import json
+import math
+import os
+import shutil
+import tempfile
+import threading
+from dataclasses import asdict, dataclass, field, fields
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.body.model import DEFAULT_LIMITS, N_DOF, POSE_NAMES
+from services.hypotheses.grid import PoseGrid, StateSpec, angle_states
+from services.hypotheses.raster import ExemplarView
+from services.io.files import FormatError, read_json, write_json
+
+FORMAT = "posetrellis-exemplar-library"
+FORMAT_VERSION = 1
+LEVELS = 4
+
+IntArray = NDArray[np.int64]
+
+
+def _spec_to_json(spec: StateSpec) -> Any:
+    return spec if isinstance(spec, int) else [float(x) for x in spec]
+
+
+def _spec_from_json(value: Any, name: str) -> StateSpec:
+    if isinstance(value, bool):
+        raise ValueError(f"states of {name} must be a count or a list of degrees, got {value!r}")
+    if isinstance(value, int):
+        return value
+    if isinstance(value, (list, tuple)) and all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in value):
+        return tuple(float(x) for x in value)
+    raise ValueError(f"states of {name} must be a count or a list of degrees, got {value!r}")
+
+
+@dataclass(frozen=True)
+class LibraryParams:
+    """Every parameter of a library build; stored in the library and covered by its hash.
+
+    Pose space
+    ----------
+    states : 13 state specs, in :data:`services.body.model.POSE_NAMES` order
+        A count (evenly spaced between the joint limits; 1 is the rest angle) or explicit degrees;
+        ``torso_phi`` takes a count of headings over 360 degrees.
+    collision_tolerance : float
+        ``tolerance`` of :func:`services.body.model.self_collisions`.
+
+    Rendering
+    ---------
+    elevations_deg : tuple of float
+        One exemplar set per viewing elevation (degrees above the horizon, looking down). At
+        matching time each camera uses the set nearest to the elevation of its ray to the person.
+    pixels_per_metre : float
+        Exemplar scale: the matcher resizes every view so that a metre at the person spans this many
+        pixels.
+    mesh : (n_eta, n_omega)
+        Mesh resolution of each body part for the exemplar silhouettes.
+
+    Exemplars and tree
+    ------------------
+    exemplar_tau_px : float
+        Silhouettes whose symmetric chamfer distance to a cluster leader is at most this are
+        grouped under it.
+    cluster_dt_cap_px : float
+        Cap of the distance images used for clustering (at most 15.9).
+    descriptor_block, pca_dims, knn : int
+        Candidate proposal for clustering (:mod:`services.hypotheses.cluster`).
+    max_template_points : int
+        Templates with more contour points keep this many, evenly spread (0: keep all).
+    branching : int or None
+        Children per tree node; None: the fourth root of the exemplar count, so the four levels
+        have about N/b^3, N/b^2, N/b and N nodes.
+    level_steps_px : 4 ints
+        Translation step of each tree level during matching (coarse to fine).
+    tau_px : float
+        Truncation of the chamfer distance during matching.
+
+    Thresholds
+    ----------
+    survival : float
+        Probability that the true pose's branch survives the three thresholded levels; each level's
+        threshold is the ``1 - (1 - survival) / 3`` quantile of the training distances (union bound).
+    threshold_margin : float
+        Thresholds are multiplied by ``1 + threshold_margin``.
+    n_train, n_validate : int
+        Training and held-out samples per elevation set (perspective renders of perturbed grid poses).
+    train_distance_m : (near, far)
+        Camera distances of the training renders.
+    train_root_noise_m : float
+        Standard deviation of the root estimate's error in the training samples.
+
+    Build
+    -----
+    shard_poses : int
+        Poses per shard (shards are independent units of work).
+    seed : int
+    """
+
+    preset: str = "custom"
+    states: tuple[StateSpec, ...] = (15, 1, 1, 5, 5, 3, 4, 5, 5, 3, 4, 1, 1)
+    collision_tolerance: float = 0.9
+    elevations_deg: tuple[float, ...] = (15.0, 30.0)
+    pixels_per_metre: float = 40.0
+    mesh: tuple[int, int] = (8, 12)
+    exemplar_tau_px: float = 1.0
+    cluster_dt_cap_px: float = 8.0
+    descriptor_block: int = 4
+    pca_dims: int = 24
+    knn: int = 24
+    max_template_points: int = 160
+    branching: int | None = None
+    level_steps_px: tuple[int, int, int, int] = (8, 4, 2, 1)
+    tau_px: float = 8.0
+    survival: float = 0.99
+    threshold_margin: float = 0.0
+    n_train: int = 1500
+    n_validate: int = 300
+    train_distance_m: tuple[float, float] = (2.5, 6.0)
+    train_root_noise_m: float = 0.04
+    shard_poses: int = 20000
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if len(self.states) != N_DOF:
+            raise ValueError(f"states must have {N_DOF} entries ({', '.join(POSE_NAMES)}), got {len(self.states)}")
+        object.__setattr__(
+            self, "states", tuple(_spec_from_json(_spec_to_json(s), POSE_NAMES[i]) for i, s in enumerate(self.states))
+        )
+        for i, s in enumerate(self.states):
+            angle_states(s, i, DEFAULT_LIMITS)
+        object.__setattr__(self, "elevations_deg", tuple(float(e) for e in self.elevations_deg))
+        object.__setattr__(self, "mesh", tuple(int(m) for m in self.mesh))
+        object.__setattr__(self, "level_steps_px", tuple(int(s) for s in self.level_steps_px))
+        object.__setattr__(self, "train_distance_m", tuple(float(d) for d in self.train_distance_m))
+
+        def need(ok: bool, name: str, expected: str) -> None:
+            if not ok:
+                raise ValueError(f"LibraryParams.{name} must be {expected}, got {getattr(self, name)!r}")
+
+        e = self.elevations_deg
+        need(len(e) >= 1 and all(-10.0 <= x <= 80.0 for x in e), "elevations_deg", "one or more angles in [-10, 80]")
+        need(len(set(e)) == len(e) and list(e) == sorted(e), "elevations_deg", "distinct and increasing")
+        need(0.0 < self.collision_tolerance <= 1.0, "collision_tolerance", "in (0, 1]")
+        need(8.0 <= self.pixels_per_metre <= 120.0, "pixels_per_metre", "between 8 and 120")
+        need(len(self.mesh) == 2 and self.mesh[0] >= 3 and self.mesh[1] >= 4, "mesh", "(n_eta >= 3, n_omega >= 4)")
+        need(self.exemplar_tau_px >= 0, "exemplar_tau_px", ">= 0")
+        need(0 < self.cluster_dt_cap_px <= 15.9, "cluster_dt_cap_px", "in (0, 15.9]")
+        need(self.descriptor_block >= 1, "descriptor_block", ">= 1")
+        need(self.pca_dims >= 2, "pca_dims", ">= 2")
+        need(self.knn >= 2, "knn", ">= 2")
+        need(self.max_template_points == 0 or self.max_template_points >= 16, "max_template_points", "0 or >= 16")
+        need(
+            self.branching is None or (isinstance(self.branching, int) and self.branching >= 2),
+            "branching",
+            "None or an integer >= 2",
+        )
+        steps = self.level_steps_px
+        need(
+            len(steps) == LEVELS
+            and all(s >= 1 for s in steps)
+            and all(steps[i] % steps[i + 1] == 0 and steps[i] >= steps[i + 1] for i in range(LEVELS - 1)),
+            "level_steps_px",
+            "4 positive steps, each a multiple of the next (e.g. 8, 4, 2, 1)",
+        )
+        need(self.tau_px > 0, "tau_px", "> 0")
+        need(0.5 <= self.survival < 1.0, "survival", "in [0.5, 1)")
+        need(self.threshold_margin >= 0, "threshold_margin", ">= 0")
+        need(self.n_train >= 20, "n_train", ">= 20")
+        need(self.n_validate >= 0, "n_validate", ">= 0")
+        d = self.train_distance_m
+        need(len(d) == 2 and 0.5 <= d[0] <= d[1], "train_distance_m", "(near, far) metres with 0.5 <= near <= far")
+        need(self.train_root_noise_m >= 0, "train_root_noise_m", ">= 0")
+        need(self.shard_poses >= 100, "shard_poses", ">= 100")
+
+    # -- derived --------------------------------------------------------------------------------------
+    def angle_states(self) -> list[NDArray[np.float64]]:
+        """The 13 arrays of angle states, radians."""
+        return [angle_states(s, i, DEFAULT_LIMITS) for i, s in enumerate(self.states)]
+
+    def view(self, k: int) -> ExemplarView:
+        """The exemplar frame of elevation set ``k``."""
+        return ExemplarView.for_scale(math.radians(self.elevations_deg[k]), self.pixels_per_metre)
+
+    @property
+    def threshold_quantile(self) -> float:
+        return 1.0 - (1.0 - self.survival) / (LEVELS - 1)
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dictionary of every parameter."""
+        d = asdict(self)
+        d["states"] = [_spec_to_json(s) for s in self.states]
+        for key in ("elevations_deg", "mesh", "level_steps_px", "train_distance_m"):
+            d[key] = list(d[key])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Any) -> LibraryParams:
+        """Rebuild parameters from :meth:`to_dict`; missing keys take their defaults."""
+        if not isinstance(d, dict):
+            raise ValueError(f"library parameters must be a JSON object, got {type(d).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"unknown library parameter(s): {', '.join(unknown)}")
+        kw = dict(d)
+        if "states" in kw:
+            if not isinstance(kw["states"], (list, tuple)):
+                raise ValueError("LibraryParams.states must be a list of 13 state specs")
+            kw["states"] = tuple(_spec_from_json(v, POSE_NAMES[i % N_DOF]) for i, v in enumerate(kw["states"]))
+        for key in ("elevations_deg", "mesh", "level_steps_px", "train_distance_m"):
+            if key in kw:
+                if not isinstance(kw[key], (list, tuple)):
+                    raise ValueError(f"LibraryParams.{key} must be a list")
+                kw[key] = tuple(kw[key])
+        return cls(**kw)
+
+    def with_elevations(self, elevations_deg: tuple[float, ...]) -> LibraryParams:
+        d = self.to_dict()
+        d["elevations_deg"] = sorted(float(e) for e in elevations_deg)
+        return LibraryParams.from_dict(d)
+
+
+PRESETS: dict[str, LibraryParams] = {
+    "tiny": LibraryParams(
+        preset="tiny",
+        states=(
+            12,
+            1,
+            1,
+            (10.0, 60.0, 120.0),
+            (-20.0, 20.0, 70.0),
+            1,
+            (15.0, 90.0),
+            (10.0, 60.0, 120.0),
+            (-20.0, 20.0, 70.0),
+            1,
+            (15.0, 90.0),
+            1,
+            1,
+        ),
+        elevations_deg=(20.0,),
+        n_train=300,
+        n_validate=100,
+        shard_poses=2000,
+    ),
+    "default": LibraryParams(preset="default"),
+    "paper": LibraryParams(
+        preset="paper",
+        states=(15, 3, 3, 6, 6, 6, 6, 6, 6, 6, 6, 3, 3),
+        elevations_deg=(15.0, 30.0),
+        n_train=3000,
+        n_validate=500,
+        shard_poses=200000,
+    ),
+}
+"""``tiny`` (tests, demo), ``default`` (the benchmark), ``paper`` (the paper's discretisation)."""
+
+
+def preset(name: str) -> LibraryParams:
+    """The named preset, raising ``ValueError`` with the choices otherwise."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown library preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return PRESETS[name]
+
+
+# -- the in-memory library ------------------------------------------------------------------------------
+@dataclass(frozen=True, eq=False)
+class ElevationSet:
+    """The exemplars and template tree of one viewing elevation.
+
+    Attributes
+    ----------
+    index : int
+    elevation : float, radians
+    view : ExemplarView
+    tpl_ptr, tpl_pts : CSR templates of the exemplars (pixels relative to the torso centre)
+    ex_ref : (N, 2) int16
+    ex_pose : (N,) int64
+    member_ptr, members : CSR pose ids per exemplar
+    pose_exemplar : (P,) int32
+    level_ptr : (5,) int64
+    node_tpl : (n_nodes,) int64
+    child_ptr, children : CSR children per node
+    thresholds : (4,) float64, pixels
+        Chamfer threshold per level (the leaf level's is ``inf``: leaves are ranked, not cut).
+    info : dict
+        The elevation set's header entry (training statistics).
+    """
+
+    index: int
+    elevation: float
+    view: ExemplarView
+    tpl_ptr: IntArray
+    tpl_pts: NDArray[np.int16]
+    ex_ref: NDArray[np.int16]
+    ex_pose: IntArray
+    member_ptr: IntArray
+    members: IntArray
+    pose_exemplar: NDArray[np.int32]
+    level_ptr: IntArray
+    node_tpl: IntArray
+    child_ptr: IntArray
+    children: IntArray
+    thresholds: NDArray[np.float64]
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_exemplars(self) -> int:
+        return int(self.ex_pose.shape[0])
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.node_tpl.shape[0])
+
+    def members_of(self, exemplar: int) -> IntArray:
+        """Pose ids grouped by one exemplar."""
+        out: IntArray = np.asarray(self.members[self.member_ptr[exemplar] : self.member_ptr[exemplar + 1]])
+        return out
+
+
+ARRAY_FIELDS = (
+    "tpl_ptr",
+    "tpl_pts",
+    "ex_ref",
+    "ex_pose",
+    "member_ptr",
+    "members",
+    "pose_exemplar",
+    "level_ptr",
+    "node_tpl",
+    "child_ptr",
+    "children",
+)
+
+
+@dataclass(frozen=True, eq=False)
+class Library:
+    """A loaded exemplar library (arrays memory-mapped from the folder, or in memory after a build).
+
+    Attributes
+    ----------
+    params : LibraryParams
+    grid : PoseGrid
+    sets : tuple of ElevationSet
+        In increasing elevation.
+    header : dict
+        ``header.json``.
+    path : Path or None
+    """
+
+    params: LibraryParams
+    grid: PoseGrid
+    sets: tuple[ElevationSet, ...]
+    header: dict[str, Any]
+    path: Path | None = None
+
+    @property
+    def content_hash(self) -> str:
+        return str(self.header["content_hash"])
+
+    @property
+    def id(self) -> str:
+        """The first 16 hex digits of the content hash."""
+        return self.content_hash[:16]
+
+    @property
+    def pixels_per_metre(self) -> float:
+        return self.params.pixels_per_metre
+
+    @property
+    def elevations(self) -> NDArray[np.float64]:
+        """(S,) radians."""
+        return np.array([s.elevation for s in self.sets])
+
+    @property
+    def n_poses(self) -> int:
+        return self.grid.n_poses
+
+    @property
+    def n_exemplars(self) -> int:
+        """Exemplars over all elevation sets."""
+        return sum(s.n_exemplars for s in self.sets)
+
+    def nearest_set(self, elevation: float) -> tuple[ElevationSet, float]:
+        """The elevation set nearest to ``elevation`` (radians) and the difference (radians)."""
+        k = int(np.argmin(np.abs(self.elevations - elevation)))
+        return self.sets[k], float(elevation - self.sets[k].elevation)
+
+    def poses(self, ids: IntArray) -> NDArray[np.float64]:
+        """View-relative angles ``(n, 13)`` of pose ids."""
+        return self.grid.poses(ids)
+
+
+# -- hashing and files ----------------------------------------------------------------------------------
+def content_hash(params: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> str:
+    """SHA-256 over the parameters (canonical JSON) and every array (name, dtype, shape, C-order bytes)."""
+    h = hashlib.sha256()
+    h.update(json.dumps(params, sort_keys=True, separators=(",", ":")).encode())
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"\n{name}:{a.dtype.str}:{list(a.shape)}\n".encode())
+        h.update(a.reshape(-1).view(np.uint8).data)
+    return h.hexdigest()
+
+
+def state_table(params: LibraryParams) -> NDArray[np.float64]:
+    """(13, max_states) radians, NaN padded."""
+    st = params.angle_states()
+    out = np.full((N_DOF, max(len(s) for s in st)), np.nan)
+    for i, s in enumerate(st):
+        out[i, : len(s)] = s
+    return out
+
+
+def library_arrays(
+    grid_configs: NDArray[np.uint8], sets: list[dict[str, NDArray[Any]]], params: LibraryParams
+) -> dict[str, NDArray[Any]]:
+    """The file's arrays by name from the grid and each elevation set's arrays."""
+    arrays: dict[str, NDArray[Any]] = {"grid_configs": grid_configs, "state_values": state_table(params)}
+    for k, s in enumerate(sets):
+        for name in ARRAY_FIELDS:
+            arrays[f"e{k}_{name}"] = s[name]
+    return arrays
+
+
+def save_library(path: str | os.PathLike[str], header: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> Path:
+    """Write a library folder atomically (temporary folder beside it, then a rename).
+
+    An existing library at ``path`` is replaced only after the new one is complete.
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
+    try:
+        for name, a in arrays.items():
+            with open(tmp / f"{name}.npy", "wb") as fh:
+                np.save(fh, np.ascontiguousarray(a), allow_pickle=False)
+                fh.flush()
+                os.fsync(fh.fileno())
+        write_json(tmp / "header.json", header)
+        old = None
+        if target.exists():
+            old = target.with_name(f".{target.name}.old-{os.getpid()}")
+            os.replace(target, old)
+        os.replace(tmp, target)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            shutil.rmtree(tmp)
+        raise
+    return target
+
+
+def assemble(header: dict[str, Any], arrays: dict[str, NDArray[Any]], path: Path | None = None) -> Library:
+    """A :class:`Library` from its header and arrays (loaded or just built)."""
+    params = LibraryParams.from_dict(header["params"])
+    states = tuple(params.angle_states())
+    grid = PoseGrid(states=states, configs=arrays["grid_configs"])
+    sets = []
+    for k, info in enumerate(header["elevation_sets"]):
+        kw = {name: arrays[f"e{k}_{name}"] for name in ARRAY_FIELDS}
+        sets.append(
+            ElevationSet(
+                index=k,
+                elevation=math.radians(params.elevations_deg[k]),
+                view=params.view(k),
+                thresholds=np.array(info["thresholds_px"], dtype=np.float64),
+                info=info,
+                **kw,
+            )
+        )
+    return Library(params=params, grid=grid, sets=tuple(sets), header=header, path=path)
+
+
+_CACHE: dict[tuple[str, str], Library] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """``header.json`` of a library folder, checked for format and version."""
+    p = Path(path)
+    if not p.is_dir():
+        raise FileNotFoundError(f"{p}: no library folder (build one with `posetrellis library build`)")
+    header = read_json(p / "header.json")
+    if not isinstance(header, dict) or header.get("format") != FORMAT:
+        raise FormatError(f"{p}: not a posetrellis exemplar library (header.json has no format {FORMAT!r})")
+    if header.get("format_version") != FORMAT_VERSION:
+        raise FormatError(
+            f"{p}: library format version {header.get('format_version')!r}, this program reads {FORMAT_VERSION}; "
+            "rebuild it with `posetrellis library build`"
+        )
+    return header
+
+
+def load_library(path: str | os.PathLike[str], verify: bool = False, mmap: bool = True) -> Library:
+    """Load a library folder, once per process (later calls return the same object).
+
+    Parameters
+    ----------
+    path : folder written by :func:`save_library`
+    verify : bool
+        Recompute the content hash and compare (reads every byte).
+    mmap : bool
+        Memory-map the arrays (read-only) instead of reading them.
+
+    Raises
+    ------
+    FileNotFoundError, services.io.files.FormatError
+        When the folder is missing, not a library, of another format version, incomplete, or
+        (with ``verify``) its content does not match its hash.
+    """
+    p = Path(path).resolve()
+    header = read_header(p)
+    key = (str(p), str(header.get("content_hash")))
+    with _CACHE_LOCK:
+        if key in _CACHE and not verify:
+            return _CACHE[key]
+    arrays: dict[str, NDArray[Any]] = {}
+    for name, meta in header["arrays"].items():
+        f = p / f"{name}.npy"
+        if not f.is_file():
+            raise FormatError(f"{p}: array file {f.name} is missing")
+        a = np.load(f, mmap_mode="r" if mmap else None, allow_pickle=False)
+        if a.dtype.str != meta["dtype"] or list(a.shape) != list(meta["shape"]):
+            raise FormatError(f"{p}: {f.name} has {a.dtype.str} {list(a.shape)}, header says {meta}")
+        arrays[name] = a
+    if verify:
+        got = content_hash(header["params"], arrays)
+        if got != header["content_hash"]:
+            raise FormatError(f"{p}: content hash {got[:16]} does not match the header's {header['content_hash'][:16]}")
+    lib = assemble(header, arrays, p)
+    with _CACHE_LOCK:
+        _CACHE[key] = lib
+    return lib

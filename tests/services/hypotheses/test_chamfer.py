@@ -1,0 +1,83 @@
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from services.hypotheses.chamfer import (
+    best_in_window,
+    distance_transform,
+    leader_clusters,
+    leader_clusters_reference,
+    pairwise_q,
+    quantised_dts,
+    quantised_dts_reference,
+    score_pairs,
+    score_pairs_reference,
+    symmetric_reference,
+)
+
+
+def _templates(rng, n, size=12, count=(5, 40)):
+    lens = rng.integers(*count, size=n)
+    ptr = np.concatenate([[0], np.cumsum(lens)]).astype(np.int64)
+    pts = rng.integers(-size, size + 1, size=(ptr[-1], 2)).astype(np.int16)
+    return ptr, pts
+
+
+def test_distance_transform_is_the_exact_euclidean_distance(rng):
+    edges = rng.random((40, 50)) < 0.02
+    expected = ndimage.distance_transform_edt(~edges)
+    assert np.allclose(distance_transform(edges), expected, atol=1e-3)
+    assert np.all(distance_transform(np.zeros((4, 3), bool)) == np.float32(5.0))
+
+
+def test_score_pairs_matches_the_numpy_reference_and_early_termination(rng):
+    dt = (rng.random((30, 40)) * 12).astype(np.float32)
+    ptr, pts = _templates(rng, 15)
+    k = 200
+    tpl = rng.integers(0, 15, size=k)
+    xs, ys = rng.integers(-5, 45, size=k), rng.integers(-5, 35, size=k)
+    ref = score_pairs_reference(dt, ptr, pts, tpl, xs, ys, tau=8.0)
+    assert np.allclose(score_pairs(dt, ptr, pts, tpl, xs, ys, tau=8.0), ref)
+    limited = score_pairs(dt, ptr, pts, tpl, xs, ys, tau=8.0, limit=5.0)
+    below = ref <= 5.0
+    assert below.any() and (~below).any()
+    assert np.allclose(limited[below], ref[below]) and np.all(np.isinf(limited[~below]))
+
+
+def test_best_in_window_is_the_exhaustive_minimum(rng):
+    dt = (rng.random((30, 30)) * 10).astype(np.float32)
+    ptr, pts = _templates(rng, 6, size=6)
+    tpl = np.arange(6)
+    best, bx, by = best_in_window(dt, ptr, pts, tpl, (10, 18, 9, 20), tau=6.0)
+    for t in tpl:
+        xs, ys = np.meshgrid(np.arange(10, 19), np.arange(9, 21))
+        s = score_pairs_reference(dt, ptr, pts, np.full(xs.size, t), xs.ravel(), ys.ravel(), 6.0)
+        assert best[t] == pytest.approx(s.min())
+        i = int(np.argmin(s))
+        assert (bx[t], by[t]) == (xs.ravel()[i], ys.ravel()[i])
+
+
+def test_quantised_distance_images_match_opencv(rng):
+    ptr, pts = _templates(rng, 8, size=15)
+    ids = np.arange(8)
+    a = quantised_dts(ptr, pts, ids, 20, 18, 41, 37, 8.0)
+    b = quantised_dts_reference(ptr, pts, ids, 20, 18, 41, 37, 8.0)
+    assert a.shape == (8, 37, 41) and a.max() == 128
+    assert np.abs(a.astype(int) - b).max() <= 1
+
+
+def test_symmetric_distance_and_leader_clustering_agree_with_references(rng):
+    ptr, pts = _templates(rng, 30, size=10, count=(20, 40))
+    ids = np.arange(30)
+    dts = quantised_dts(ptr, pts, ids, 15, 15, 31, 31, 8.0)
+    D = pairwise_q(dts, ptr, pts, ids, 15, 15)
+    assert np.allclose(D, D.T) and np.all(np.diag(D) == 0)
+    for i, j in ((0, 1), (3, 17), (29, 5)):
+        assert D[i, j] == pytest.approx(symmetric_reference(ptr, pts, i, j, 15, 15, 31, 31, 8.0), abs=1 / 16)
+    knn = np.argsort(D, axis=1)[:, :6]
+    tau = float(np.quantile(D[D > 0], 0.2))
+    got = leader_clusters(ids, knn, dts, ptr, pts, 15, 15, tau)
+    assert np.array_equal(got, leader_clusters_reference(ids, knn, dts, ptr, pts, 15, 15, tau))
+    leaders = np.unique(got)
+    assert 1 < len(leaders) < 30
+    assert all(D[i, got[i]] <= tau for i in ids)
