@@ -13,7 +13,8 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from services.cli import bench, calib, inspect
+from services.cli import bench, calib, inspect, jobs, synth
+from services.cli import library as library_cli
 from services.cli.errors import CliError
 
 
@@ -30,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (calib, inspect, bench):
+    for module in (calib, inspect, bench, jobs, synth, library_cli):
         module.register(sub)
     return parser
 

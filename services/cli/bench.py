@@ -15,6 +15,19 @@ def register(sub: Any) -> None:
     p = sub.add_parser("bench", help="benchmarks that print figures")
     bsub = p.add_subparsers(dest="bench_command", metavar="BENCH", parser_class=type(p))
     bsub.required = True
+    _register_render(bsub)
+    for module in _extra_benchmarks():
+        module.register_bench(bsub)
+
+
+def _extra_benchmarks() -> list[Any]:
+    """Benchmarks of the pipeline stages, each a module with ``register_bench(bench_subparsers)``."""
+    from services.cli import bench_hypotheses, bench_preprocess, bench_scale
+
+    return [bench_preprocess, bench_hypotheses, bench_scale]
+
+
+def _register_render(bsub: Any) -> None:
     r = bsub.add_parser(
         "render",
         help="model rendering speed: silhouettes per second on one core",

@@ -1,0 +1,258 @@
+"""``posetrellis run``, ``worker`` and ``users``: the job pipeline from the command line."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from services.cli.errors import CliError
+
+
+def register(sub: Any) -> None:
+    r = sub.add_parser(
+        "run",
+        help="estimate 3D poses in a sequence through the job pipeline and write the result JSON",
+        description=(
+            "Store the sequence, create a job, run it on Celery workers (a local pool using all cores is started "
+            "and stopped unless --workers 0), show progress, and write the result JSON. Uses the embedded default "
+            "(SQLite database and broker under POSETRELLIS_HOME) unless POSETRELLIS_DATABASE_URL / "
+            "POSETRELLIS_BROKER_URL point elsewhere."
+        ),
+    )
+    r.add_argument("sequence", metavar="SEQUENCE", help="sequence directory or .zip / .tar.gz of one")
+    r.add_argument("--config", required=True, choices=["s-det", "s-det-pred", "st-det-pred", "papf"])
+    r.add_argument("--out", required=True, metavar="RESULT.json", help="where to write the result document")
+    r.add_argument(
+        "--workers", type=int, default=os.cpu_count() or 1, help="local worker processes (0: use running workers)"
+    )
+    r.add_argument(
+        "--chunk-size", type=int, default=25, help="frames per per-frame task (part of the configuration; default 25)"
+    )
+    r.add_argument(
+        "--library",
+        metavar="DIR",
+        help="exemplar library (posetrellis library build) for hypothesis generation; without it only people "
+        "and their roots are found",
+    )
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
+    r.set_defaults(handler=_run)
+
+    w = sub.add_parser(
+        "worker",
+        help="start a Celery worker for the job pipeline",
+        description="Run a Celery worker (workers.app) on the given queues: 'frames' (per-frame tasks) and "
+        "'trajectory' (the trajectory worker). --beat also runs the periodic recovery of lost messages.",
+    )
+    w.add_argument("--queues", default="frames,trajectory", help="comma-separated queues (default frames,trajectory)")
+    w.add_argument("--concurrency", type=int, default=None, help="worker processes (default: all cores)")
+    w.add_argument(
+        "--beat", action="store_true", help="also run the periodic reconcile task (one worker per deployment)"
+    )
+    w.add_argument("--loglevel", default="INFO")
+    w.add_argument(
+        "--library", metavar="DIR", help="exemplar library to load before the pool forks (shared by its processes)"
+    )
+    w.set_defaults(handler=_worker)
+
+    v = sub.add_parser(
+        "serve",
+        help="run the HTTP API (uvicorn)",
+        description="Serve the HTTP API (api.app) with uvicorn. Jobs it creates run on the workers "
+        "('posetrellis worker'); the database schema is brought up to date first.",
+    )
+    v.add_argument("--host", default="127.0.0.1")
+    v.add_argument("--port", type=int, default=8000)
+    v.set_defaults(handler=_serve)
+
+    u = sub.add_parser("users", help="manage API users")
+    usub = u.add_subparsers(dest="users_command", metavar="ACTION", parser_class=type(u))
+    usub.required = True
+    c = usub.add_parser("create", help="create a user and print its API token (shown once)")
+    c.add_argument("name", metavar="NAME")
+    c.set_defaults(handler=_users_create)
+
+
+def worker_command(queues: str, concurrency: int | None, beat: bool = False, loglevel: str = "INFO") -> list[str]:
+    from services.jobs.queue import QUEUES
+
+    names = [q.strip() for q in queues.split(",") if q.strip()]
+    unknown = [q for q in names if q not in QUEUES]
+    if not names or unknown:
+        raise CliError(f"--queues must name some of {', '.join(QUEUES)}, got {queues!r}")
+    cmd = [sys.executable, "-m", "celery", "-A", "workers.app", "worker", "--queues", ",".join(names)]
+    cmd += ["--loglevel", loglevel, "--without-gossip", "--without-mingle"]
+    if concurrency is not None:
+        if concurrency < 1:
+            raise CliError(f"--concurrency must be at least 1, got {concurrency}")
+        cmd += ["--concurrency", str(concurrency)]
+    if beat:
+        cmd.append("--beat")
+    return cmd
+
+
+def _worker(args: argparse.Namespace) -> int:
+    cmd = worker_command(args.queues, args.concurrency, args.beat, args.loglevel)
+    if args.library:
+        if not Path(args.library).is_dir():
+            raise CliError(f"--library {args.library}: no such library folder")
+        os.environ["POSETRELLIS_LIBRARY"] = str(Path(args.library).resolve())
+    os.execv(cmd[0], cmd)
+    return 0  # pragma: no cover
+
+
+def _env(settings: Any) -> dict[str, str]:
+    env = dict(os.environ)
+    env["POSETRELLIS_HOME"] = str(settings.home)
+    env["POSETRELLIS_DATABASE_URL"] = settings.database_url
+    env["POSETRELLIS_BROKER_URL"] = settings.broker_url
+    return env
+
+
+def start_local_workers(settings: Any, n: int, library: str | None = None) -> tuple[subprocess.Popen[bytes], Path]:
+    """A local worker pool of ``n`` processes on both queues; its log goes to ``$POSETRELLIS_HOME/logs``.
+
+    With ``library``, the pool loads it once before forking (its processes share the mapping)."""
+    cmd = worker_command("frames,trajectory", n, beat=False, loglevel="INFO")
+    cmd += ["-n", f"local{os.getpid()}@%h"]
+    logs = Path(settings.home) / "logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    log = logs / f"worker-{os.getpid()}.log"
+    env = _env(settings)
+    if library:
+        env["POSETRELLIS_LIBRARY"] = library
+    with log.open("ab") as fh:
+        proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=fh, start_new_session=True)
+    return proc, log
+
+
+def wait_ready(proc: subprocess.Popen[bytes], log: Path, timeout: float = 120.0) -> None:
+    """Wait until a worker started by :func:`start_local_workers` says it is ready."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if b" ready." in log.read_bytes():
+            return
+        if proc.poll() is not None:
+            raise CliError(f"the local worker pool exited with code {proc.returncode} (log: {log})")
+        time.sleep(0.1)
+    raise CliError(f"the local worker pool was not ready after {timeout:g} s (log: {log})")
+
+
+def stop_local_workers(proc: subprocess.Popen[bytes]) -> None:
+    if proc.poll() is not None:
+        return
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=30)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
+def _run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from services.io.files import write_json
+    from services.jobs import service
+    from services.jobs.queue import client
+    from services.pipeline.config import PipelineConfig
+    from services.settings import get_settings
+
+    if args.workers < 0:
+        raise CliError(f"--workers must be 0 or more, got {args.workers}")
+    library = library_hash = None
+    if args.library:
+        from services.hypotheses import load_library
+
+        lib = load_library(args.library)
+        library, library_hash = str(Path(args.library).resolve()), lib.content_hash
+    config = PipelineConfig(
+        name=args.config, chunk_size=args.chunk_size, seed=args.seed, library=library, library_hash=library_hash
+    )
+    config.check_available()
+    settings = get_settings()
+    settings.ensure_home()
+    service.upgrade_database(settings.database_url)
+    job_id = service.submit(settings, args.sequence, config)
+    app = client(settings)
+    proc, log = start_local_workers(settings, args.workers, library) if args.workers > 0 else (None, None)
+    started = time.perf_counter()
+    try:
+        service.enqueue(settings, app, job_id)
+        bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
+
+        def progress(status: dict[str, Any]) -> None:
+            total = 2 * max(status["frames_total"], 1)
+            bar.total = total
+            bar.n = status["frames_detected"] + status["frames_tracked"]
+            bar.set_postfix_str(
+                f"{status['stage']}: {status['frames_detected']} detected, {status['frames_tracked']} tracked"
+            )
+            bar.refresh()
+            if proc is not None and proc.poll() is not None:
+                raise CliError(
+                    f"the local worker pool exited with code {proc.returncode} (log: {log}); job {job_id} is unfinished"
+                )
+
+        status = service.wait(settings, app, job_id, progress, timeout=args.timeout)
+        bar.close()
+    finally:
+        if proc is not None:
+            stop_local_workers(proc)
+    if status["status"] == "failed":
+        raise CliError(f"job {job_id} failed: {status['error']}" + (f" (worker log: {log})" if log else ""))
+    doc = service.job_result(settings, job_id)
+    write_json(args.out, doc)
+    s = doc["summary"]
+
+    def fmt(v: float | None) -> str:
+        return "n/a" if v is None else f"{v:.1f}"
+
+    print(
+        f"job {job_id} ({args.config}) done in {time.perf_counter() - started:.1f} s: {s['frames']} frames, "
+        f"{s['person_frames']} person-frames"
+    )
+    print(
+        f"mean error {fmt(s['mean_error_cm'])} cm (std {fmt(s['std_error_cm'])}), "
+        f"root error {fmt(s['root_mean_error_cm'])} cm, "
+        f"{s['seconds_per_triplet']:.3f} s per triplet"
+    )
+    print(f"result written to {args.out}")
+    return 0
+
+
+def _serve(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from services.jobs.service import upgrade_database
+    from services.settings import get_settings
+
+    if not 0 < args.port < 65536:
+        raise CliError(f"--port must be between 1 and 65535, got {args.port}")
+    settings = get_settings()
+    settings.ensure_home()
+    upgrade_database(settings.database_url)
+    uvicorn.run("api.app:create_app", factory=True, host=args.host, port=args.port, log_level="info")
+    return 0
+
+
+def _users_create(args: argparse.Namespace) -> int:
+    from services.jobs.service import upgrade_database
+    from services.persistence import repositories as repo
+    from services.persistence.db import transaction
+    from services.settings import get_settings
+
+    settings = get_settings()
+    settings.ensure_home()
+    upgrade_database(settings.database_url)
+    with transaction(settings.database_url) as s:
+        user, token = repo.create_user(s, args.name)
+        print(token)
+    print(f"created user {user.name!r} (id {user.id}); keep the token above, it is shown once", file=sys.stderr)
+    return 0

@@ -1,0 +1,62 @@
+"""The Celery configuration shared by the workers and the clients that enqueue tasks by name."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from celery import Celery
+
+from services.settings import Settings
+
+DETECT_TASK = "posetrellis.detect_chunk"
+TRAJECTORY_TASK = "posetrellis.trajectory"
+RECONCILE_TASK = "posetrellis.reconcile"
+
+FRAMES_QUEUE = "frames"
+TRAJECTORY_QUEUE = "trajectory"
+QUEUES = (FRAMES_QUEUE, TRAJECTORY_QUEUE)
+
+
+def celery_config(settings: Settings) -> dict[str, Any]:
+    """Celery settings: late acknowledgement (tasks are idempotent), one message at a time per process,
+    no result backend (state lives in the database), routes by queue."""
+    options: dict[str, Any] = {}
+    if settings.broker_url.startswith("redis"):
+        # unacknowledged messages of a worker that died come back after this long
+        options["visibility_timeout"] = max(60, int(settings.stall_seconds * 4))
+    if settings.broker_url.startswith("sqla+sqlite"):
+        # passed to SQLAlchemy's create_engine by kombu: wait for SQLite's write lock instead of failing
+        options["connect_args"] = {"timeout": 30}
+    return {
+        "broker_url": settings.broker_url,
+        "broker_connection_retry_on_startup": True,
+        "broker_connection_max_retries": None,
+        "broker_transport_options": options,
+        "task_acks_late": True,
+        "task_reject_on_worker_lost": True,
+        "task_acks_on_failure_or_timeout": True,
+        "worker_prefetch_multiplier": 1,
+        "task_ignore_result": True,
+        "result_backend": None,
+        "task_serializer": "json",
+        "accept_content": ["json"],
+        "task_default_queue": FRAMES_QUEUE,
+        "task_routes": {
+            DETECT_TASK: {"queue": FRAMES_QUEUE},
+            TRAJECTORY_TASK: {"queue": TRAJECTORY_QUEUE},
+            RECONCILE_TASK: {"queue": TRAJECTORY_QUEUE},
+        },
+        "beat_schedule": {
+            "reconcile": {"task": RECONCILE_TASK, "schedule": max(5.0, settings.stall_seconds / 4)},
+        },
+        "worker_hijack_root_logger": False,
+        "worker_send_task_events": False,
+        "enable_utc": True,
+    }
+
+
+def client(settings: Settings) -> Celery:
+    """A Celery app that only sends tasks by name (it imports no task code)."""
+    app = Celery("posetrellis-client")
+    app.conf.update(celery_config(settings))
+    return app

@@ -1,0 +1,44 @@
+"""Run a configuration on an opened sequence without any queue (the reference the job system must match)."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from services.hypotheses import Library
+from services.io.sequence import Sequence
+from services.pipeline.config import PipelineConfig, chunk_bounds
+from services.pipeline.result import build_result
+from services.pipeline.stages import TrajectoryStage, detect_chunk
+
+
+def sequence_backgrounds(seq: Sequence) -> dict[str, Any] | None:
+    bgs = {c: seq.background_frames(c) for c in seq.cameras}
+    return bgs if any(bgs.values()) else None
+
+
+def run_direct(
+    seq: Sequence,
+    config: PipelineConfig,
+    progress: Callable[[int], None] | None = None,
+    library: Library | None = None,
+) -> dict[str, Any]:
+    """Both stages in this process, chunk by chunk then frame by frame; returns the result document.
+
+    ``library`` is the loaded library that ``config.library`` names (None without one).
+    """
+    config.check_available()
+    backgrounds = sequence_backgrounds(seq)
+    observations = []
+    for first, last in chunk_bounds(seq.indices, config.chunk_size):
+        chunk = [i for i in seq.indices if first <= i <= last]
+        observations.extend(detect_chunk(seq.read_frame, seq.rig, chunk, seq.indices, config, backgrounds, library))
+        if progress is not None:
+            progress(len(chunk))
+    gt = seq.groundtruth
+    stage = TrajectoryStage(config, gt.people if gt is not None else None)
+    rows = []
+    for obs in sorted(observations, key=lambda o: o["frame_index"]):
+        rows.extend(stage.step(obs["frame_index"], obs["payload"]))
+    seconds = sum(o["seconds"] for o in observations) + sum(r["seconds"] for r in rows)
+    return build_result(rows, seq.indices, config.to_dict(), {"cameras": seq.cameras, "frames": seq.n_frames}, seconds)

@@ -1,0 +1,229 @@
+"""Per-camera foreground masks: Zivkovic's adaptive Gaussian mixture (OpenCV's MOG2).
+
+Robustness measures, each a parameter of :class:`~services.preprocess.config.PreprocessConfig`:
+
+* the model is seeded with empty-scene frames (``background/``) or, without them, with the
+  per-pixel median of frames spread over the sequence, so that it starts without the people;
+* each frame is divided by its per-channel gain against the seed image (the median of the pixel
+  ratios on a sparse grid), so that a global change of illumination is not foreground; pixels
+  that the change saturated (or blackened) cannot be restored and are not foreground either;
+* MOG2's shadow detection: shadow pixels (a darker copy of the background's colour) are background;
+* an opening removes speckle, a closing fills small gaps;
+* selective update: the pixels of the people found by carving are not learnt, so that a person
+  standing still does not fade into the background while the rest of the scene (moving clutter,
+  slow light changes) is learnt at ``learning_rate``.
+
+Everything here is deterministic: the same images in the same order give the same masks.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from services.preprocess.config import PreprocessConfig
+
+Image = NDArray[np.uint8]
+BoolImage = NDArray[np.bool_]
+
+_GAIN_RANGE = (16.0, 240.0)
+
+
+def create_subtractor(config: PreprocessConfig) -> cv2.BackgroundSubtractorMOG2:
+    """A MOG2 subtractor with the configuration's parameters."""
+    sub = cv2.createBackgroundSubtractorMOG2(
+        history=config.mog2_history,
+        varThreshold=config.mog2_var_threshold,
+        detectShadows=config.mog2_detect_shadows,
+    )
+    sub.setNMixtures(config.mog2_n_mixtures)
+    sub.setBackgroundRatio(config.mog2_background_ratio)
+    sub.setShadowThreshold(config.mog2_shadow_threshold)
+    sub.setVarInit(config.mog2_var_init)
+    sub.setVarMin(config.mog2_var_min)
+    sub.setVarMax(max(config.mog2_var_init, config.mog2_var_min) * 5.0)
+    return sub
+
+
+def as_bgr(image: NDArray[np.uint8]) -> Image:
+    """An image as ``(H, W, 3)`` uint8 (grey images are replicated)."""
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise ValueError(f"frames must be uint8 images, got {img.dtype}")
+    if img.ndim == 2:
+        img = np.repeat(img[:, :, None], 3, axis=2)
+    if img.ndim != 3 or img.shape[2] != 3:
+        raise ValueError(f"frames must be (H, W, 3) BGR or (H, W) grey images, got shape {img.shape}")
+    return img
+
+
+def to_processing(image: NDArray[np.uint8], shape: tuple[int, int]) -> Image:
+    """A frame resized to the processing resolution ``(rows, cols)`` (area averaging)."""
+    img = as_bgr(image)
+    if img.shape[:2] == shape:
+        return np.ascontiguousarray(img)
+    out = np.asarray(cv2.resize(img, (shape[1], shape[0]), interpolation=cv2.INTER_AREA), dtype=np.uint8)
+    return out
+
+
+def median_image(images: Sequence[NDArray[np.uint8]], stride: int = 6) -> Image:
+    """The per-pixel, per-channel median of images of one size: an empty scene where people move.
+
+    Each image is first divided by its gain against the plain median (:func:`illumination_gain`),
+    so that frames taken under different light do not shift the median where a person passed.
+    """
+    if not images:
+        raise ValueError("median_image needs at least one image")
+    stack = np.stack([as_bgr(im) for im in images])
+    first = np.median(stack, axis=0).astype(np.float32)
+    if len(images) > 2:
+        stack = np.stack([compensate(im, illumination_gain(im, first, stride)) for im in stack])
+    out: Image = np.median(stack, axis=0).round().astype(np.uint8)
+    return out
+
+
+def illumination_gain(image: Image, reference: NDArray[np.float32], stride: int) -> NDArray[np.float64]:
+    """Per-channel gain of ``image`` against ``reference``: the median ratio over a sparse pixel grid.
+
+    Pixels near black or saturated in the reference are ignored; the median makes the gain robust
+    to the people and clutter as long as they cover less than half of the sampled pixels.
+
+    Returns
+    -------
+    (3,) float array
+        1 where a channel has no usable pixels.
+    """
+    a = image[::stride, ::stride].reshape(-1, 3).astype(np.float64)
+    r = reference[::stride, ::stride].reshape(-1, 3).astype(np.float64)
+    gain = np.ones(3)
+    for ch in range(3):
+        ok = (r[:, ch] >= _GAIN_RANGE[0]) & (r[:, ch] <= _GAIN_RANGE[1]) & (a[:, ch] < 255)
+        if ok.sum() >= 16:
+            gain[ch] = float(np.median(a[ok, ch] / r[ok, ch]))
+    return np.clip(gain, 0.05, 20.0)
+
+
+def compensate(image: Image, gain: NDArray[np.float64]) -> Image:
+    """``image / gain`` per channel, rounded and saturated to uint8."""
+    if np.allclose(gain, 1.0, atol=1e-3):
+        return image
+    inv = 1.0 / gain
+    scaled = cv2.multiply(image, (float(inv[0]), float(inv[1]), float(inv[2]), 0.0), dtype=cv2.CV_8U)
+    out = np.asarray(scaled, dtype=np.uint8)
+    return out
+
+
+def clipped_pixels(
+    image: Image, reference: NDArray[np.float32], gain: NDArray[np.float64], tolerance: float = 0.02
+) -> BoolImage:
+    """Pixels whose background the compensation cannot restore: the light change saturated them.
+
+    A pixel is clipped in a channel that got brighter (gain above ``1 + tolerance``) when it is
+    saturated and the reference times the gain would be too (likewise black for a darker light).
+    A saturated pixel over a background that would not saturate is a real change: not clipped.
+    """
+    out = np.zeros(image.shape[:2], dtype=bool)
+    for ch in range(3):
+        if gain[ch] > 1 + tolerance:
+            out |= (image[:, :, ch] >= 254) & (reference[:, :, ch] * gain[ch] >= 250)
+        elif gain[ch] < 1 - tolerance:
+            out |= (image[:, :, ch] <= 1) & (reference[:, :, ch] * gain[ch] <= 5)
+    return out
+
+
+def _ellipse(d: int) -> NDArray[np.uint8]:
+    return np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d)), dtype=np.uint8)
+
+
+def clean_mask(raw: NDArray[np.uint8], config: PreprocessConfig) -> BoolImage:
+    """MOG2 output (255 foreground, 127 shadow, 0 background) to a bool mask, opened then closed."""
+    m = (raw == 255).astype(np.uint8)
+    if config.open_px > 1:
+        m = cv2.morphologyEx(m, cv2.MORPH_OPEN, _ellipse(config.open_px))
+    if config.close_px > 1:
+        m = cv2.morphologyEx(m, cv2.MORPH_CLOSE, _ellipse(config.close_px))
+    out: BoolImage = m > 0
+    return out
+
+
+class CameraBackground:
+    """The background model of one camera: MOG2 plus its seed image for illumination compensation.
+
+    Parameters
+    ----------
+    config : PreprocessConfig
+    shape : (rows, cols)
+        Processing resolution.
+    """
+
+    def __init__(self, config: PreprocessConfig, shape: tuple[int, int]) -> None:
+        self.config = config
+        self.shape = shape
+        self.subtractor = create_subtractor(config)
+        self.reference: NDArray[np.float32] | None = None
+        self.unreliable: BoolImage | None = None
+
+    def prepare(self, frame: NDArray[np.uint8]) -> Image:
+        """A full-size frame at processing resolution, compensated for illumination.
+
+        Sets :attr:`unreliable` to the pixels the compensation could not restore (:func:`clipped_pixels`).
+        """
+        img = to_processing(frame, self.shape)
+        self.unreliable = None
+        if self.config.illumination_compensation:
+            if self.reference is None:
+                self.reference = img.astype(np.float32)
+            else:
+                gain = illumination_gain(img, self.reference, self.config.gain_stride_px)
+                if not np.allclose(gain, 1.0, atol=1e-3):
+                    clipped = clipped_pixels(img, self.reference, gain)
+                    self.unreliable = clipped if clipped.any() else None
+                img = compensate(img, gain)
+        return img
+
+    def seed(self, images: Sequence[NDArray[np.uint8]]) -> None:
+        """Teach the model an empty scene: ``seed_repeats`` images, cycling through ``images`` (full size)."""
+        if not images:
+            return
+        small = [to_processing(im, self.shape) for im in images]
+        self.reference = np.mean(np.stack(small).astype(np.float32), axis=0)
+        for n in range(self.config.seed_repeats):
+            self.subtractor.apply(small[n % len(small)], learningRate=1.0 / (n + 1))
+
+    def learn(self, frame: NDArray[np.uint8]) -> None:
+        """Warm-up: learn a full-size frame at ``warmup_learning_rate``."""
+        self.subtractor.apply(self.prepare(frame), learningRate=self.config.warmup_learning_rate)
+
+    def foreground(self, prepared: Image) -> BoolImage:
+        """The cleaned foreground mask of a prepared frame (processing resolution).
+
+        With ``selective_update`` the model is not changed here (:meth:`update` learns the frame
+        once the people are known); otherwise it learns the frame at ``learning_rate``.
+        """
+        rate = 0.0 if self.config.selective_update else self.config.learning_rate
+        raw = np.asarray(self.subtractor.apply(prepared, learningRate=rate), dtype=np.uint8)
+        if self.unreliable is not None:
+            raw[self.unreliable] = 0
+        return clean_mask(raw, self.config)
+
+    def update(self, prepared: Image, protect: BoolImage | None, failed: bool = False) -> None:
+        """Learn a prepared frame, except the ``protect`` pixels (people), which keep their background.
+
+        A ``failed`` frame (its mask covered too much of the image) is learnt whole at
+        ``failed_learning_rate``, so that the model recovers from a change it could not follow.
+        """
+        if failed:
+            self.subtractor.apply(prepared, learningRate=self.config.failed_learning_rate)
+            return
+        if not self.config.selective_update:
+            return
+        img = prepared
+        if protect is not None and protect.any():
+            bg = self.subtractor.getBackgroundImage()
+            if bg is not None and bg.shape == prepared.shape:
+                img = prepared.copy()
+                img[protect] = bg[protect]
+        self.subtractor.apply(img, learningRate=self.config.learning_rate)

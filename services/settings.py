@@ -1,0 +1,73 @@
+"""The one Settings object, environment-driven, shared by the CLI, the API, the workers and Alembic.
+
+Every variable has the prefix ``POSETRELLIS_``:
+
+``POSETRELLIS_HOME``
+    Folder of the embedded default (default ``~/.posetrellis``): the SQLite database, the
+    SQLite broker, stored sequences and results.
+``POSETRELLIS_DATABASE_URL``
+    SQLAlchemy URL; default ``sqlite:///$POSETRELLIS_HOME/posetrellis.db``. For PostgreSQL use
+    ``postgresql+psycopg://user@host:5432/dbname``.
+``POSETRELLIS_BROKER_URL``
+    Celery broker; default kombu's SQLAlchemy transport on SQLite,
+    ``sqla+sqlite:///$POSETRELLIS_HOME/broker.db`` (no server needed). For Redis use
+    ``redis://127.0.0.1:6379/0``.
+``POSETRELLIS_DATA``
+    The real data folder for benchmarks (default ``../shared/data`` beside the checkout, if present).
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from pathlib import Path
+
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """Deployment settings (not compute parameters: those live in typed configs stored with each job)."""
+
+    model_config = SettingsConfigDict(env_prefix="POSETRELLIS_", extra="ignore")
+
+    home: Path = Field(default_factory=lambda: Path.home() / ".posetrellis")
+    database_url: str = ""
+    broker_url: str = ""
+    data: Path | None = None
+    stall_seconds: float = 120.0
+    """A queued task whose chunk has made no progress for this long is sent again (lost messages)."""
+    task_retries: int = 5
+    """How often a task is retried after a transient error (connection lost, database restarting)."""
+
+    def model_post_init(self, __context: object) -> None:
+        home = Path(os.path.expanduser(str(self.home)))
+        object.__setattr__(self, "home", home)
+        if not self.database_url:
+            object.__setattr__(self, "database_url", f"sqlite:///{home / 'posetrellis.db'}")
+        if not self.broker_url:
+            object.__setattr__(self, "broker_url", f"sqla+sqlite:///{home / 'broker.db'}")
+
+    @property
+    def embedded_broker(self) -> bool:
+        """Whether the broker needs no server (SQLite or the filesystem transport)."""
+        return self.broker_url.startswith(("sqla+sqlite", "filesystem"))
+
+    @property
+    def sequences_dir(self) -> Path:
+        return self.home / "sequences"
+
+    @property
+    def results_dir(self) -> Path:
+        return self.home / "results"
+
+    def ensure_home(self) -> None:
+        """Create the home folders the embedded default writes to."""
+        for p in (self.home, self.sequences_dir, self.results_dir):
+            p.mkdir(parents=True, exist_ok=True)
+
+
+@lru_cache(maxsize=1)
+def get_settings() -> Settings:
+    """The process's settings, read once from the environment."""
+    return Settings()

@@ -1,0 +1,49 @@
+import json
+
+import pytest
+
+from services.cli import main
+from tests.helpers.scenes import write_scene
+
+
+@pytest.mark.integration
+def test_bench_scale_prints_measured_and_modelled_throughput(tmp_path, capsys, monkeypatch):
+    monkeypatch.delenv("POSETRELLIS_HOME", raising=False)
+    monkeypatch.delenv("POSETRELLIS_BROKER_URL", raising=False)
+    monkeypatch.delenv("POSETRELLIS_DATABASE_URL", raising=False)
+    write_scene(tmp_path / "data" / "seq", n_frames=4)
+    out = tmp_path / "scale.json"
+    code = main(
+        [
+            "bench",
+            "scale",
+            "--data",
+            str(tmp_path / "data"),
+            "--workers",
+            "1",
+            "--chunk-size",
+            "2",
+            "--simulate",
+            "1,4",
+            "--batch",
+            "3",
+            "--json",
+            str(out),
+        ]
+    )
+    assert code == 0
+    text = capsys.readouterr().out
+    assert "direct (no queue)" in text and "queue overhead" in text and "benchmark submission of 3" in text
+    doc = json.loads(out.read_text())
+    assert doc["frames"] == 4 and doc["measured"][0]["workers"] == 1 and doc["measured"][0]["chunks"] == 2
+    assert [m["workers"] for m in doc["model"]] == [1, 4]
+    assert doc["batch_model"][1]["triplets_per_s"] >= doc["batch_model"][0]["triplets_per_s"]
+
+
+def test_bench_scale_refuses_bad_arguments(tmp_path, capsys):
+    assert main(["bench", "scale", "--data", str(tmp_path / "nope")]) == 2
+    assert "no such file or folder" in capsys.readouterr().err
+    assert main(["bench", "scale", "--data", str(tmp_path), "--workers", "0"]) == 2
+    assert "at least 1" in capsys.readouterr().err
+    assert main(["bench", "scale", "--data", str(tmp_path)]) == 2
+    assert "no sequence" in capsys.readouterr().err

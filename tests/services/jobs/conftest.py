@@ -1,0 +1,194 @@
+"""Real deployments for job tests: worker processes started as the CLI starts them, real servers."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.io.sequence import open_sequence
+from services.jobs import service
+from services.jobs.queue import client
+from services.persistence import repositories as repo
+from services.persistence.db import dispose_engines, transaction
+from services.pipeline.config import PipelineConfig
+from services.pipeline.run import run_direct
+from services.preprocess.config import PreprocessConfig
+from services.settings import Settings
+from tests.helpers.scenes import write_scene
+from tests.helpers.servers import REDIS_URL, fresh_pg_database, require_redis
+
+REPO = Path(__file__).resolve().parents[3]
+FRAMES = 12
+
+
+def cheap_config(chunk_size: int = 2) -> PipelineConfig:
+    """A cheap configuration: short warm-up, so that many small chunks stay fast."""
+    pre = replace(PreprocessConfig(), warmup_frames=3, seed_median_frames=6)
+    return PipelineConfig(name="s-det", chunk_size=chunk_size, preprocess=pre)
+
+
+def comparable(doc: dict[str, Any]) -> dict[str, Any]:
+    """A result without what legitimately differs between runs (timings, ids of the job and sequence)."""
+    summary = {k: v for k, v in doc["summary"].items() if k != "seconds_per_triplet"}
+    frames = [
+        {"index": f["index"], "people": [{k: v for k, v in p.items()} for p in f["people"]]} for f in doc["frames"]
+    ]
+    config = {k: v for k, v in doc["config"].items()}
+    return {"summary": summary, "frames": frames, "config": config}
+
+
+class Deployment:
+    """Worker processes for one settings object; each is a real ``celery worker`` process."""
+
+    def __init__(self, settings: Settings, log_dir: Path) -> None:
+        self.settings = settings
+        self.log_dir = log_dir
+        self.procs: list[subprocess.Popen[bytes]] = []
+        self.app = client(settings)
+
+    def env(self) -> dict[str, str]:
+        env = dict(os.environ)
+        env.update(
+            POSETRELLIS_HOME=str(self.settings.home),
+            POSETRELLIS_DATABASE_URL=self.settings.database_url,
+            POSETRELLIS_BROKER_URL=self.settings.broker_url,
+            POSETRELLIS_STALL_SECONDS=str(self.settings.stall_seconds),
+            POSETRELLIS_TASK_RETRIES=str(self.settings.task_retries),
+            PYTHONWARNINGS="ignore",
+        )
+        return env
+
+    def start_worker(
+        self, concurrency: int = 1, queues: str = "frames,trajectory", beat: bool = False
+    ) -> subprocess.Popen[bytes]:
+        k = len(self.procs)
+        log = self.log_dir / f"worker{k}.log"
+        cmd = [
+            sys.executable,
+            "-m",
+            "celery",
+            "-A",
+            "workers.app",
+            "worker",
+            "--queues",
+            queues,
+            "--concurrency",
+            str(concurrency),
+            "--loglevel",
+            "INFO",
+            "--without-gossip",
+            "--without-mingle",
+            "-n",
+            f"w{k}@%h",
+        ]
+        if beat:
+            cmd += ["--beat", "--schedule", str(self.log_dir / f"beat{k}")]
+        with log.open("wb") as fh:
+            proc = subprocess.Popen(
+                cmd, env=self.env(), stdout=fh, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True
+            )
+        self.procs.append(proc)
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if b" ready." in log.read_bytes():
+                return proc
+            if proc.poll() is not None:
+                raise RuntimeError(f"worker exited early:\n{log.read_text()}")
+            time.sleep(0.2)
+        raise RuntimeError(f"worker not ready in 60 s:\n{log.read_text()}")
+
+    def stop(self) -> None:
+        for p in self.procs:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGTERM)
+        for p in self.procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+    def logs(self) -> str:
+        return "\n".join(p.read_text(errors="replace")[-4000:] for p in sorted(self.log_dir.glob("worker*.log")))
+
+    def submit(self, sequence: Path, config: PipelineConfig) -> int:
+        service.upgrade_database(self.settings.database_url)
+        job_id = service.submit(self.settings, sequence, config)
+        service.enqueue(self.settings, self.app, job_id)
+        return job_id
+
+    def wait(self, job_id: int, timeout: float = 240) -> dict[str, Any]:
+        try:
+            return service.wait(self.settings, self.app, job_id, poll=0.3, timeout=timeout)
+        except TimeoutError as exc:
+            raise AssertionError(f"{exc}\n{self.logs()}") from None
+
+    def poll(self, job_id: int, timeout: float = 240) -> dict[str, Any]:
+        """Wait for a job by reading its status only (no reconciling here: the deployment must do it)."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                st = service.job_status(self.settings, job_id)
+            except Exception:  # the database may be restarting
+                dispose_engines()
+                time.sleep(0.3)
+                continue
+            if st["status"] in ("done", "failed"):
+                return st
+            time.sleep(0.3)
+        raise AssertionError(f"job {job_id} not finished after {timeout} s\n{self.logs()}")
+
+    def chunks(self, job_id: int) -> list[Any]:
+        with transaction(self.settings.database_url) as s:
+            return repo.chunks_of(s, job_id)
+
+
+@pytest.fixture(scope="session")
+def scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_scene(tmp_path_factory.mktemp("scene") / "seq", n_frames=FRAMES, people=2, seed=3)
+
+
+@pytest.fixture(scope="session")
+def direct(scene: Path) -> dict[str, Any]:
+    """The reference: both stages called directly, without queue or database."""
+    with open_sequence(scene) as seq:
+        return run_direct(seq, cheap_config())
+
+
+@pytest.fixture(scope="session")
+def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny exemplar library, built once and saved (workers load it from disk)."""
+    from services.hypotheses import build_library, preset
+
+    path = tmp_path_factory.mktemp("lib") / "tiny.ptlib"
+    build_library(preset("tiny"), path, workers=1, progress=False)
+    return path
+
+
+@pytest.fixture
+def redis_pg(tmp_path: Path):
+    """Redis (database 9, flushed) and a fresh PostgreSQL database, with a Deployment on them."""
+    require_redis()
+    import redis
+
+    url = REDIS_URL.rstrip("/") + "/9"
+    redis.Redis.from_url(url).flushdb()
+    with fresh_pg_database() as db:
+        settings = Settings(home=tmp_path / "home", database_url=db, broker_url=url, stall_seconds=4.0, task_retries=30)
+        settings.ensure_home()
+        (tmp_path / "logs").mkdir()
+        dep = Deployment(settings, tmp_path / "logs")
+        try:
+            yield dep
+        finally:
+            dep.stop()
+            dispose_engines()
+            redis.Redis.from_url(url).flushdb()

@@ -1,0 +1,175 @@
+"""The job pipeline with real Celery worker processes on the real Redis and PostgreSQL of this machine.
+
+Each test compares the job's result with the direct, queue-less run of the same configuration:
+faults may delay a job but must not change its result.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import replace
+
+import pytest
+
+from services.io.sequence import open_sequence
+from services.jobs import service
+from services.pipeline.config import PipelineConfig
+from services.pipeline.run import run_direct
+from tests.helpers.scenes import write_scene
+from tests.helpers.servers import restart_postgres, restart_redis
+from tests.services.jobs.conftest import FRAMES, REPO, cheap_config, comparable
+
+pytestmark = pytest.mark.integration
+
+
+def test_two_workers_give_the_direct_result(redis_pg, scene, direct):
+    redis_pg.start_worker()
+    redis_pg.start_worker()
+    job_id = redis_pg.submit(scene, cheap_config())
+    status = redis_pg.wait(job_id)
+    assert status["status"] == "done", status["error"]
+    assert status["frames_detected"] == status["frames_tracked"] == FRAMES
+    assert status["progress"] == {"detect": 1.0, "trajectory": 1.0}
+    doc = service.job_result(redis_pg.settings, job_id)
+    assert comparable(doc) == comparable(direct)
+    assert len({c.worker for c in redis_pg.chunks(job_id)}) >= 1
+    assert doc["summary"]["root_evaluated_person_frames"] > 0
+
+
+def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, scene, tiny_library_path):
+    from services.hypotheses import load_library
+
+    lib = load_library(tiny_library_path)
+    config = replace(cheap_config(chunk_size=6), library=str(tiny_library_path), library_hash=lib.content_hash)
+    assert config.stages == ("preprocess", "hypotheses", "track")
+    with open_sequence(scene) as seq:
+        reference = run_direct(seq, config, library=lib)
+    redis_pg.start_worker()
+    redis_pg.start_worker()
+    job_id = redis_pg.submit(scene, config)
+    status = redis_pg.wait(job_id)
+    assert status["status"] == "done", status["error"]
+    doc = service.job_result(redis_pg.settings, job_id)
+    assert comparable(doc) == comparable(reference)
+    people = [p for f in doc["frames"] for p in f["people"]]
+    assert all(p["joints"] is not None and len(p["angles"]) == 13 and p["candidates"] > 0 for p in people)
+    errors = [p["error_cm"] for p in people if p["error_cm"] is not None]
+    assert errors and doc["summary"]["mean_error_cm"] == pytest.approx(sum(errors) / len(errors))
+    assert doc["summary"]["mean_error_cm"] < 60.0  # single-view matching only: coarse, but on the person
+
+
+def test_a_worker_killed_mid_task_loses_nothing(redis_pg, scene, direct):
+    redis_pg.start_worker()
+    redis_pg.start_worker()
+    job_id = redis_pg.submit(scene, cheap_config())
+    victim = None
+    deadline = time.monotonic() + 60
+    while victim is None and time.monotonic() < deadline:
+        for c in redis_pg.chunks(job_id):
+            if c.status != "done" and c.started_at is not None and c.worker:
+                victim = (c.chunk, int(c.worker.rsplit(":", 1)[1]))
+                break
+        time.sleep(0.05)
+    assert victim is not None, "no chunk was seen running"
+    os.kill(victim[1], signal.SIGKILL)  # the pool process running the chunk
+    status = redis_pg.wait(job_id)
+    assert status["status"] == "done", status["error"]
+    killed = next(c for c in redis_pg.chunks(job_id) if c.chunk == victim[0])
+    assert killed.status == "done" and killed.attempts >= 2
+    assert comparable(service.job_result(redis_pg.settings, job_id)) == comparable(direct)
+
+
+def test_a_redis_restart_delays_but_does_not_break_a_job(redis_pg, scene, direct):
+    """Deployed as in docker-compose: a frames worker and a trajectory worker whose beat re-sends lost work."""
+    redis_pg.start_worker(queues="frames")
+    redis_pg.start_worker(queues="trajectory", beat=True)
+    job_id = redis_pg.submit(scene, cheap_config())
+    deadline = time.monotonic() + 60
+    while not any(c.status == "done" for c in redis_pg.chunks(job_id)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    restart_redis()  # every queued message is gone: the beat's reconcile task must send them again
+    status = redis_pg.poll(job_id)
+    assert status["status"] == "done", status["error"]
+    assert comparable(service.job_result(redis_pg.settings, job_id)) == comparable(direct)
+
+
+def test_a_database_restart_delays_but_does_not_break_a_job(redis_pg, scene, direct):
+    redis_pg.start_worker()
+    redis_pg.start_worker()
+    job_id = redis_pg.submit(scene, cheap_config())
+    deadline = time.monotonic() + 60
+    while not any(c.status == "done" for c in redis_pg.chunks(job_id)) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    restart_postgres()
+    status = redis_pg.wait(job_id)
+    assert status["status"] == "done", status["error"]
+    assert comparable(service.job_result(redis_pg.settings, job_id)) == comparable(direct)
+
+
+def test_a_frame_that_fails_for_good_fails_the_job_with_the_reason(redis_pg, tmp_path):
+    seq = write_scene(tmp_path / "broken", n_frames=6, corrupt_frame=4)
+    redis_pg.start_worker()
+    job_id = redis_pg.submit(seq, cheap_config(chunk_size=3))
+    status = redis_pg.wait(job_id, timeout=120)
+    assert status["status"] == "failed"
+    assert status["error"].startswith("chunk ") and "000004.png" in status["error"], status["error"]
+    with pytest.raises(RuntimeError, match="is failed, not done"):
+        service.job_result(redis_pg.settings, job_id)
+
+
+def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
+    """`posetrellis run` on the embedded default (SQLite database and broker, its own worker pool)."""
+    env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"), PYTHONWARNINGS="ignore")
+    for key in ("POSETRELLIS_DATABASE_URL", "POSETRELLIS_BROKER_URL"):
+        env.pop(key, None)
+    out = tmp_path / "result.json"
+    cmd = [
+        sys.executable,
+        "-m",
+        "services.cli",
+        "run",
+        str(scene),
+        "--config",
+        "s-det",
+        "--out",
+        str(out),
+        "--workers",
+        "2",
+        "--chunk-size",
+        "10",
+        "--timeout",
+        "300",
+    ]
+    done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=400)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "result written to" in done.stdout
+    doc = json.loads(out.read_text())
+    assert doc["config"]["chunk_size"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
+    assert (tmp_path / "home" / "posetrellis.db").exists() and (tmp_path / "home" / "broker.db").exists()
+    with open_sequence(scene) as seq:
+        reference = run_direct(seq, PipelineConfig(name="s-det", chunk_size=10))
+    assert comparable(doc) == comparable(reference)
+
+
+def test_run_refuses_configurations_that_do_not_exist_yet(tmp_path, scene):
+    env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "services.cli",
+        "run",
+        str(scene),
+        "--config",
+        "st-det-pred",
+        "--out",
+        str(tmp_path / "r.json"),
+    ]
+    done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    assert done.stderr.strip().count("\n") == 0 and "not available yet" in done.stderr
+    assert not (tmp_path / "r.json").exists()

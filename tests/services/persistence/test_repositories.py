@@ -1,0 +1,128 @@
+from datetime import timedelta
+from pathlib import Path
+
+import pytest
+from sqlalchemy import select
+
+from services.jobs.service import upgrade_database
+from services.persistence import repositories as repo
+from services.persistence.db import transaction
+from services.persistence.models import ApiToken, FrameResult, Job
+from services.persistence.storage import StoredSequence
+from tests.helpers.servers import fresh_pg_database
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def db_url(request, tmp_path):
+    if request.param == "sqlite":
+        url = f"sqlite:///{tmp_path / 'db.sqlite'}"
+        upgrade_database(url)
+        yield url
+    else:
+        with fresh_pg_database() as url:
+            upgrade_database(url)
+            yield url
+
+
+def stored(h="a" * 64):
+    return StoredSequence(h, Path("/nonexistent") / h, "seq", ["c0", "c1"], 20, 20.0, True, 123)
+
+
+def make_job(s, chunks=((0, 9), (10, 19))):
+    rec = repo.get_or_create_sequence(s, stored())
+    return repo.create_job(s, rec, "s-det", {"name": "s-det"}, list(chunks), 20)
+
+
+def test_sequences_are_deduplicated_by_content(db_url):
+    with transaction(db_url) as s:
+        a = repo.get_or_create_sequence(s, stored())
+        b = repo.get_or_create_sequence(s, stored())
+        c = repo.get_or_create_sequence(s, stored("b" * 64))
+        assert a.id == b.id != c.id
+        assert [x.id for x in repo.list_sequences(s)] == [c.id, a.id]
+
+
+def test_results_are_upserted_by_job_frame_and_person(db_url):
+    with transaction(db_url) as s:
+        job = make_job(s)
+        row = {
+            "frame_index": 3,
+            "person_id": 0,
+            "root": [0, 0, 1],
+            "error_cm": 5.0,
+            "candidate_count": 2,
+            "seconds": 0.1,
+        }
+        repo.upsert_results(s, job.id, [row, dict(row, person_id=1)])
+    with transaction(db_url) as s:
+        repo.upsert_results(s, job.id, [dict(row, error_cm=7.5, root=[1, 1, 1])])
+    with transaction(db_url) as s:
+        rows = repo.results(s, job.id)
+        assert [(r.frame_index, r.person_id, r.error_cm, r.root) for r in rows] == [
+            (3, 0, 7.5, [1, 1, 1]),
+            (3, 1, 5.0, [0, 0, 1]),
+        ]
+        assert s.scalar(select(FrameResult.id).where(FrameResult.person_id == 1)) is not None
+
+
+def test_the_last_chunk_triggers_the_trajectory_exactly_once(db_url):
+    with transaction(db_url) as s:
+        job = make_job(s)
+        job_id = job.id
+    with transaction(db_url) as s:
+        assert repo.start_chunk(s, job_id, 0, "w1") is not None
+        repo.upsert_observations(
+            s,
+            job_id,
+            [{"frame_index": i, "payload": {"people": []}, "candidate_count": 0, "seconds": 0.0} for i in range(10)],
+        )
+        assert repo.finish_chunk(s, job_id, 0, 1.0) is False
+        assert s.get(Job, job_id).status == "running"
+    with transaction(db_url) as s:
+        assert repo.finish_chunk(s, job_id, 0, 1.0) is False  # a duplicate delivery
+        assert repo.start_chunk(s, job_id, 0, "w2") is None  # done chunks are not redone
+        repo.upsert_observations(
+            s, job_id, [{"frame_index": i, "payload": {}, "candidate_count": 0, "seconds": 0.0} for i in range(10, 20)]
+        )
+        assert repo.finish_chunk(s, job_id, 1, 1.0) is True
+    with transaction(db_url) as s:
+        assert repo.finish_chunk(s, job_id, 1, 1.0) is False
+        job = s.get(Job, job_id)
+        assert (job.stage, job.frames_detected) == ("trajectory", 20)
+
+
+def test_failing_a_job_keeps_the_reason_and_finished_jobs_stay_finished(db_url):
+    with transaction(db_url) as s:
+        a, b = make_job(s), make_job(s)
+        repo.fail_job(s, a.id, "frames 0-9: cannot decode image")
+        repo.finish_job(s, b.id, {"mean_error_cm": 1.0}, {})
+        repo.fail_job(s, b.id, "late failure")
+    with transaction(db_url) as s:
+        a, b = s.get(Job, a.id), s.get(Job, b.id)
+        assert (a.status, a.error) == ("failed", "frames 0-9: cannot decode image")
+        assert all(c.status == "failed" for c in repo.chunks_of(s, a.id))
+        assert (b.status, b.error, b.summary) == ("done", None, {"mean_error_cm": 1.0})
+
+
+def test_stale_work_finds_lost_messages(db_url):
+    with transaction(db_url) as s:
+        job = make_job(s)
+        repo.mark_chunks_queued(s, job.id, [0, 1])
+    with transaction(db_url) as s:
+        assert repo.stale_work(s, timedelta(seconds=3600)) == ([], [])
+        chunks, jobs = repo.stale_work(s, timedelta(seconds=-1))
+        assert chunks == [(job.id, 0), (job.id, 1)] and jobs == []
+
+
+def test_tokens_are_stored_hashed_and_resolve_to_their_user(db_url):
+    with transaction(db_url) as s:
+        _, token = repo.create_user(s, "ada")
+        assert token.startswith("pt_") and len(token) > 30
+        stored_hashes = list(s.scalars(select(ApiToken.token_hash)))
+        assert token not in stored_hashes and repo.hash_token(token) in stored_hashes
+        assert repo.user_for_token(s, token).name == "ada"
+        assert repo.user_for_token(s, token + "x") is None
+        with pytest.raises(ValueError, match="exists already"):
+            repo.create_user(s, "ada")
+        with pytest.raises(ValueError, match="1 to 100 characters"):
+            repo.create_user(s, " ")
