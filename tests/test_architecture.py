@@ -9,7 +9,18 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 PURE = sorted(
     p.relative_to(REPO).with_suffix("").as_posix().replace("/", ".")
-    for pkg in ("geometry", "body", "render", "io", "calibration", "preprocess", "hypotheses", "motion", "scene", "pipeline")
+    for pkg in (
+        "geometry",
+        "body",
+        "render",
+        "io",
+        "calibration",
+        "preprocess",
+        "hypotheses",
+        "motion",
+        "scene",
+        "pipeline",
+    )
     for p in (REPO / "services" / pkg).rglob("*.py")
 )
 FORBIDDEN = (

@@ -3,7 +3,7 @@ hierarchical chamfer matching and 3D candidates.
 
 Entry points: :func:`generate_candidates` (the job pipeline), :func:`load_library` / :func:`build_library`,
 :class:`HypothesisConfig` and :class:`LibraryParams` (every parameter), :class:`CrossViewTable`. See
-``services/hypotheses/README.md``.
+the README section "Exemplar library and hypothesis generation".
 """
 
 from services.hypotheses.build import build_library, build_shard, merge_shards, plan_shards
