@@ -4,12 +4,17 @@ from __future__ import annotations
 
 import os
 
-from celery import Celery
-from celery.signals import worker_init, worker_process_init
+# one pool process per core, each single-threaded: threaded BLAS and OpenCV inside every process
+# oversubscribe the cores (2 processes were slower than 1 on this 2-core machine before this)
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from services.jobs.queue import celery_config
-from services.persistence.db import dispose_engines
-from services.settings import get_settings
+from celery import Celery  # noqa: E402
+from celery.signals import worker_init, worker_process_init  # noqa: E402
+
+from services.jobs.queue import celery_config  # noqa: E402
+from services.persistence.db import dispose_engines  # noqa: E402
+from services.settings import get_settings  # noqa: E402
 
 app = Celery("posetrellis", include=["workers.tasks"])
 app.conf.update(celery_config(get_settings()))
@@ -30,3 +35,6 @@ def _preload_library(**_: object) -> None:
 def _after_fork(**_: object) -> None:
     # pooled database connections must not be shared across forked processes
     dispose_engines()
+    import cv2
+
+    cv2.setNumThreads(1)

@@ -31,7 +31,8 @@ class PreprocessConfig:
         Frames before a chunk's first frame fed to the model before the chunk (determinism: see
         :func:`services.preprocess.pipeline.preprocess_chunk`).
     warmup_learning_rate : float
-        Update rate during warm-up.
+        Update rate during warm-up; by default the chunk's own rate (0.002): a faster warm-up (0.01) learnt a
+        person standing still during it into the background, so the chunk after it missed them (smoke, chunks of 25).
     seed_median_frames : int
         Without ``background/`` frames, the model is first seeded with the per-pixel median of this many
         frames spread evenly over the whole sequence (0: no seed).
@@ -166,7 +167,7 @@ class PreprocessConfig:
     mog2_var_min: float = 6.0
     learning_rate: float = 0.002
     warmup_frames: int = 20
-    warmup_learning_rate: float = 0.01
+    warmup_learning_rate: float = 0.002
     seed_median_frames: int = 15
     seed_repeats: int = 12
     illumination_compensation: bool = True
