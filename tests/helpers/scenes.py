@@ -14,25 +14,10 @@ import numpy as np
 from services.body.model import N_DOF, POSE_INDEX, forward_kinematics
 from services.geometry.camera import Rig
 from services.geometry.rigs import default_rig
+from services.hypotheses.scenes import PART_COLOURS
 from services.io.calibration import write_calibration
 from services.io.sequence import GroundTruth, write_groundtruth, write_image
 from services.render.model import ModelRenderer
-
-PART_COLOURS = np.array(
-    [
-        [0, 0, 0],
-        [60, 60, 170],
-        [200, 170, 150],
-        [190, 160, 140],
-        [60, 60, 170],
-        [190, 160, 140],
-        [200, 170, 150],
-        [60, 60, 170],
-        [190, 160, 140],
-        [200, 170, 150],
-    ],
-    dtype=np.uint8,
-)
 
 
 def small_rig(scale: float = 0.5) -> Rig:
