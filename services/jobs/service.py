@@ -19,7 +19,7 @@ from services.persistence import repositories as repo
 from services.persistence.db import dispose_engines, engine_for, transaction
 from services.persistence.models import Job, SequenceRecord
 from services.persistence.storage import store_sequence
-from services.pipeline.config import PipelineConfig, chunk_bounds
+from services.pipeline.config import PipelineConfig, job_chunks
 from services.pipeline.result import build_result
 from services.settings import Settings
 
@@ -77,7 +77,7 @@ def create_job(
             raise LookupError(f"no sequence {sequence_id}")
         path = rec.storage_path
     seq = load_sequence(path)
-    chunks = chunk_bounds(seq.indices, config.chunk_size)
+    chunks = [(c[0], c[-1]) for c in job_chunks(seq.indices, config)]
     with transaction(settings.database_url) as s:
         rec = s.get(SequenceRecord, sequence_id)
         if rec is None:

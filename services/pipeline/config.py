@@ -17,11 +17,13 @@ stages do not exist yet is refused with a message that says so.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 from services.hypotheses.config import HypothesisConfig
 from services.preprocess.config import PreprocessConfig
+from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
 
 CONFIG_NAMES: tuple[str, ...] = ("s-det", "s-det-pred", "st-det-pred", "papf")
 
@@ -142,6 +144,7 @@ class PipelineConfig:
         )
 
 
-def chunk_bounds(indices: list[int], chunk_size: int) -> list[tuple[int, int]]:
-    """Split ascending frame indices into chunks ``(first, last)`` of ``chunk_size`` frames (last may be shorter)."""
-    return [(indices[i], indices[min(i + chunk_size, len(indices)) - 1]) for i in range(0, len(indices), chunk_size)]
+def job_chunks(indices: Sequence[int], config: PipelineConfig) -> list[list[int]]:
+    """The job's chunks: exactly the pre-processing's (:func:`services.preprocess.chunk_bounds`), whose
+    background models are warmed up per chunk, so that stage 1's tasks and the warm-up agree."""
+    return preprocess_chunk_bounds(indices, config.preprocess)

@@ -7,7 +7,7 @@ from typing import Any
 
 from services.hypotheses import Library
 from services.io.sequence import Sequence
-from services.pipeline.config import PipelineConfig, chunk_bounds
+from services.pipeline.config import PipelineConfig, job_chunks
 from services.pipeline.result import build_result
 from services.pipeline.stages import TrajectoryStage, detect_chunk
 
@@ -30,8 +30,7 @@ def run_direct(
     config.check_available()
     backgrounds = sequence_backgrounds(seq)
     observations = []
-    for first, last in chunk_bounds(seq.indices, config.chunk_size):
-        chunk = [i for i in seq.indices if first <= i <= last]
+    for chunk in job_chunks(seq.indices, config):
         observations.extend(detect_chunk(seq.read_frame, seq.rig, chunk, seq.indices, config, backgrounds, library))
         if progress is not None:
             progress(len(chunk))
