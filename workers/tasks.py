@@ -1,4 +1,7 @@
-"""Celery tasks: thin wrappers that take ids, call one runner in services.jobs, and enqueue the next step."""
+"""Celery tasks: thin wrappers that take ids, call one runner in services.jobs, and enqueue the next step.
+
+The library tasks take the parameters (JSON), an index and paths on shared storage, and write one file each
+(:mod:`services.jobs.library`)."""
 
 from __future__ import annotations
 
@@ -9,8 +12,15 @@ from kombu.exceptions import OperationalError as KombuOperationalError
 from redis.exceptions import ConnectionError as RedisConnectionError
 from sqlalchemy.exc import InterfaceError, OperationalError
 
-from services.jobs import runners, service
-from services.jobs.queue import DETECT_TASK, RECONCILE_TASK, TRAJECTORY_TASK
+from services.jobs import library, runners, service
+from services.jobs.queue import (
+    DETECT_TASK,
+    LIBRARY_GROUP_TASK,
+    LIBRARY_MERGE_TASK,
+    LIBRARY_SHARD_TASK,
+    RECONCILE_TASK,
+    TRAJECTORY_TASK,
+)
 from services.persistence.db import dispose_engines
 from services.settings import get_settings
 from workers.app import app
@@ -72,3 +82,36 @@ def trajectory(self: Task, job_id: int) -> int:
 def reconcile() -> dict[str, int]:
     """Periodic (beat): send again work whose messages were lost."""
     return service.reconcile(get_settings(), app)
+
+
+class LibraryTask(Task):
+    """Leaves the reason in the shard folder when a library unit fails for good (the client reports it)."""
+
+    def on_failure(self, exc: BaseException, task_id: str, args: Any, kwargs: Any, einfo: Any) -> None:
+        kind = {LIBRARY_SHARD_TASK: "shard", LIBRARY_GROUP_TASK: "group"}.get(self.name, "merge")
+        index = int(args[2]) if kind != "merge" else 0
+        library.record_failure(str(args[1]), kind, index, f"{type(exc).__name__}: {exc}")
+
+
+# idempotent (each writes one file atomically and skips it when present): late acknowledgement is safe
+_LIBRARY = {"acks_late": True, "base": LibraryTask, "ignore_result": True}
+
+
+@app.task(name=LIBRARY_SHARD_TASK, **_LIBRARY)
+def library_shard(params: dict[str, Any], folder: str, index: int) -> int:
+    """Build one shard of an exemplar library into the shard folder (skipped when there)."""
+    return library.run_shard(params, folder, index)
+
+
+@app.task(name=LIBRARY_GROUP_TASK, **_LIBRARY)
+def library_merge_group(params: dict[str, Any], folder: str, index: int) -> int:
+    """Merge one group of the tree merge (its inputs are in the shard folder; skipped when done)."""
+    return library.run_merge_group(params, folder, index)
+
+
+@app.task(name=LIBRARY_MERGE_TASK, **_LIBRARY)
+def library_merge(
+    params: dict[str, Any], folder: str, out: str, request: str, build: dict[str, Any], keep_shards: bool
+) -> str:
+    """The final merge of a library build, once every shard and group is there: writes the library."""
+    return library.run_merge(params, folder, out, request, build, keep_shards)

@@ -47,10 +47,15 @@ def register(sub: Any) -> None:
     w = sub.add_parser(
         "worker",
         help="start a Celery worker for the job pipeline",
-        description="Run a Celery worker (workers.app) on the given queues: 'frames' (per-frame tasks) and "
-        "'trajectory' (the trajectory worker). --beat also runs the periodic recovery of lost messages.",
+        description="Run a Celery worker (workers.app) on the given queues: 'frames' (per-frame tasks), "
+        "'trajectory' (the trajectory worker) and 'library' (exemplar library builds: posetrellis library build "
+        "--distributed; not consumed unless named). --beat also runs the periodic recovery of lost messages.",
     )
-    w.add_argument("--queues", default="frames,trajectory", help="comma-separated queues (default frames,trajectory)")
+    w.add_argument(
+        "--queues",
+        default="frames,trajectory",
+        help="comma-separated queues of frames, trajectory, library (default frames,trajectory)",
+    )
     w.add_argument("--concurrency", type=int, default=None, help="worker processes (default: all cores)")
     w.add_argument(
         "--beat", action="store_true", help="also run the periodic reconcile task (one worker per deployment)"

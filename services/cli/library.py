@@ -24,8 +24,11 @@ def register(sub: Any) -> None:
         description=(
             "Enumerate the discretised poses, prune impossible and self-colliding ones, render orthographic "
             "silhouettes per viewing elevation, cluster them into exemplars, organise those in a 4-level template "
-            "tree and train its thresholds. Shards are built in parallel, written beside --out and skipped when "
-            "present, so an interrupted build resumes where it stopped."
+            "tree and train its thresholds. Shards (then, for large builds, groups of the tree merge, level by level) "
+            "are built in parallel, written beside --out and skipped when present, so an interrupted build resumes "
+            "where it stopped. With --distributed they run as Celery tasks on the workers of the 'library' queue "
+            "(posetrellis worker --queues library) through POSETRELLIS_BROKER_URL; --out must then be on storage "
+            "that every worker reaches under the same path."
         ),
     )
     b.add_argument(
@@ -47,6 +50,15 @@ def register(sub: Any) -> None:
         "instead of building",
     )
     b.add_argument("--shard", type=int, metavar="INDEX", help="build only this shard (for distributed builds)")
+    b.add_argument(
+        "--distributed",
+        action="store_true",
+        help="send the shards and merges to the Celery workers of the 'library' queue and wait (re-running "
+        "submits only what is missing)",
+    )
+    b.add_argument(
+        "--timeout", type=float, default=None, metavar="S", help="with --distributed: give up after S seconds"
+    )
     b.add_argument("--keep-shards", action="store_true", help="keep the shard files after the merge")
     b.add_argument("--no-progress", action="store_true", help="no progress bars")
     b.set_defaults(handler=_build)
@@ -101,6 +113,8 @@ def _build(args: argparse.Namespace) -> int:
         return _estimate(params, args)
     if args.shard is not None:
         return _one_shard(params, args)
+    if args.distributed:
+        return _distributed(params, args)
     t0 = time.perf_counter()
     lib = build_library(
         params, args.out, workers=args.workers, progress=not args.no_progress, keep_shards=args.keep_shards
@@ -111,6 +125,50 @@ def _build(args: argparse.Namespace) -> int:
         f"{len(lib.sets)} elevation set(s) {', '.join(f'{e:g}' for e in params.elevations_deg)} deg; "
         f"{time.perf_counter() - t0:.1f} s -> {args.out}"
     )
+    _print_sets(lib)
+    return 0
+
+
+def _distributed(params: Any, args: argparse.Namespace) -> int:
+    from services.hypotheses.library import load_library
+    from services.jobs.library import BuildFailed, build_distributed
+    from services.settings import get_settings
+
+    if args.workers is not None:
+        raise CliError(
+            "--workers is for local builds; with --distributed the workers are 'posetrellis worker' processes"
+        )
+    settings = get_settings()
+    t0 = time.perf_counter()
+
+    def said(stage: str, submitted: int, total: int) -> None:
+        print(f"{stage}: submitted {submitted} of {total} to the 'library' queue", flush=True)
+
+    try:
+        done = build_distributed(
+            settings,
+            params,
+            args.out,
+            progress=not args.no_progress,
+            keep_shards=args.keep_shards,
+            timeout=args.timeout,
+            on_stage=said,
+        )
+    except (BuildFailed, TimeoutError) as exc:
+        raise CliError(str(exc)) from None
+    lib = load_library(done.out)
+    c = lib.header["counts"]
+    print(
+        f"library {lib.id} ({params.preset}): {c['poses']:,} poses, {c['exemplars']:,} exemplars in "
+        f"{len(lib.sets)} elevation set(s); {done.shards_submitted} of {done.shards_total} shards and "
+        f"{done.merge_groups_submitted} of {done.merge_groups_total} merge groups submitted; "
+        f"{time.perf_counter() - t0:.1f} s -> {args.out}"
+    )
+    _print_sets(lib)
+    return 0
+
+
+def _print_sets(lib: Any) -> None:
     for s in lib.header["elevation_sets"]:
         v = s.get("validation", {})
         grid_cm = 100 * v.get("nearest_grid_error_m", float("nan"))
@@ -124,21 +182,31 @@ def _build(args: argparse.Namespace) -> int:
             f"  {s['elevation_deg']:g} deg: {s['n_exemplars']:,} exemplars, nodes per level "
             f"{s['nodes_per_level']}, thresholds {[round(t, 2) for t in s['thresholds_px'][:3]]} px{recall}"
         )
-    return 0
 
 
 def _one_shard(params: Any, args: argparse.Namespace) -> int:
-    from services.hypotheses.build import build_shard, make_grid, plan_shards, shard_dir, shard_to_bytes
-    from services.io.files import atomic_write_bytes
+    from services.hypotheses.build import (
+        make_grid,
+        node_path,
+        prepare_folder,
+        shard_dir,
+        shard_name,
+        write_shard,
+    )
 
     grid = make_grid(params)
-    specs = plan_shards(params, grid.n_poses)
-    if not 0 <= args.shard < len(specs):
-        raise CliError(f"--shard must be in 0..{len(specs) - 1} for these parameters, got {args.shard}")
-    path = shard_dir(args.out, params) / f"shard-{args.shard:05d}.npz"
+    folder = shard_dir(args.out, params)
+    try:
+        plan = prepare_folder(params, folder, grid.n_poses)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    if not 0 <= args.shard < len(plan.shards):
+        raise CliError(f"--shard must be in 0..{len(plan.shards) - 1} for these parameters, got {args.shard}")
+    path = node_path(folder, shard_name(args.shard))
     t0 = time.perf_counter()
-    atomic_write_bytes(path, shard_to_bytes(build_shard(params, grid, specs[args.shard])))
-    print(f"shard {args.shard} of {len(specs)} in {time.perf_counter() - t0:.1f} s -> {path}")
+    built = write_shard(params, folder, args.shard, grid=grid)
+    what = "built" if built else "already there"
+    print(f"shard {args.shard} of {len(plan.shards)} {what} in {time.perf_counter() - t0:.1f} s -> {path}")
     return 0
 
 
@@ -146,7 +214,15 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
     """Count the full enumeration and pruning; time one shard and its merge work; extrapolate."""
     import numpy as np
 
-    from services.hypotheses.build import ShardSpec, build_shard, count_poses, merge_work, plan_shards
+    from services.hypotheses.build import (
+        MergeSpec,
+        ShardSpec,
+        build_shard,
+        count_poses,
+        merge_group,
+        merge_work,
+        plan_build,
+    )
     from services.hypotheses.grid import HEAD, TORSO_TILT, PoseGrid, body_configurations
 
     t0 = time.perf_counter()
@@ -173,6 +249,19 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
     rate = sample / t_shard
     n_ex = len(shard["ex_pose"])
     t_merge = merge_work(params, shard)
+    # one merge group of the tree: consecutive sample shards (as many as the fanout, at most 16, that fit)
+    k = min(params.merge_fanout, 16, (grid.n_poses - start) // sample)
+    group = None
+    if k >= 2:
+        t2 = time.perf_counter()
+        shards = [shard] + [
+            build_shard(params, grid, ShardSpec(j, 0, start + j * sample, start + (j + 1) * sample))
+            for j in range(1, k)
+        ]
+        t_shards = time.perf_counter() - t2 + t_shard
+        t3 = time.perf_counter()
+        merged = merge_group(params, MergeSpec(0, 0, 1, 0, tuple(f"s{j}" for j in range(k))), shards)
+        group = (k, sum(len(s["ex_pose"]) for s in shards), len(merged["ex_pose"]), t_shards, time.perf_counter() - t3)
     total_poses = counts["valid"] * n_sets
     cores = args.workers or os.cpu_count() or 1
     shard_s = total_poses / rate
@@ -182,11 +271,22 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
         f"one shard: {sample:,} poses in {t_shard:.1f} s ({rate:,.0f} poses/s on one core), "
         f"{n_ex:,} shard exemplars ({n_ex / sample:.3f} per pose); their merge work {t_merge:.1f} s"
     )
+    if group is not None:
+        k, e_in, e_out, t_s, t_g = group
+        print(
+            f"one merge group of {k} consecutive sample shards ({t_s:.1f} s to build): {e_in:,} shard exemplars "
+            f"-> {e_out:,} ({e_out / e_in:.3f}) in {t_g:.1f} s"
+        )
+    plan = plan_build(params, counts["valid"])
     print(
-        f"extrapolated (linear in the measured rates): {len(plan_shards(params, counts['valid'])):,} shards over "
+        f"tree merge (merge_fanout {params.merge_fanout}): {len(plan.merges):,} merge groups over "
+        f"{len(plan.levels)} level(s), then a final merge of {max(len(f) for f in plan.finals)} input(s) per set"
+    )
+    print(
+        f"extrapolated (linear in the measured rates): {len(plan.shards):,} shards over "
         f"{n_sets} elevation set(s), {shard_s / 3600:.1f} core-hours = {shard_s / cores / 3600:.1f} h on {cores} "
-        f"core(s); about {merge_in:,} shard exemplars enter the merge, {merge_s / 3600:.1f} h of merge work "
-        "(at least: nearest neighbours and k-means grow faster than linearly)"
+        f"core(s); about {merge_in:,} shard exemplars enter the first merge level, {merge_s / 3600:.1f} h of merge "
+        "work at that level (at least: nearest neighbours and k-means grow faster than linearly)"
     )
     return 0
 

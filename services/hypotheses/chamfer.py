@@ -447,6 +447,94 @@ def leader_clusters_reference(
 
 
 @numba.njit(cache=True, nogil=True)
+def leader_clusters_bounded(
+    order: IntArray,
+    knn: IntArray,
+    dts: NDArray[np.uint8],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    cx: int,
+    cy: int,
+    tau: float,
+    radius: NDArray[np.float64],
+    max_radius: float,
+) -> tuple[IntArray, NDArray[np.float64]]:
+    """:func:`leader_clusters` of items that already stand for groups, with a bound on the chain of hops.
+
+    Item ``i`` stands for members at most ``radius[i]`` pixels of hops away (0 for a single
+    silhouette). An unclaimed neighbour ``j`` joins a leader ``i`` when ``d(i, j) <= tau`` and
+    ``d(i, j) + radius[j] <= max_radius``; the leader's radius becomes the largest such sum (or
+    its own). The chamfer distance is no metric, so the radius bounds the sum of the hops from a
+    member to its leader, not their distance. With every ``radius <= tau`` and
+    ``max_radius = 2 tau`` this equals :func:`leader_clusters`.
+
+    Returns
+    -------
+    leader : (N,) int64 array
+        The leader of each item (leaders lead themselves).
+    radius : (N,) float64 array
+        The new radius of each leader (other items keep theirs).
+    """
+    n = order.shape[0]
+    leader = np.full(n, -1, dtype=np.int64)
+    out = radius.copy()
+    for oi in range(n):
+        i = order[oi]
+        if leader[i] >= 0:
+            continue
+        leader[i] = i
+        for kk in range(knn.shape[1]):
+            j = knn[i, kk]
+            if j < 0 or leader[j] >= 0:
+                continue
+            d = symmetric_q(dts, ptr, pts, i, j, i, j, cx, cy)
+            if d <= tau and d + radius[j] <= max_radius:
+                leader[j] = i
+                if d + radius[j] > out[i]:
+                    out[i] = d + radius[j]
+    return leader, out
+
+
+def leader_clusters_bounded_reference(
+    order: IntArray,
+    knn: IntArray,
+    dts: NDArray[np.uint8],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    cx: int,
+    cy: int,
+    tau: float,
+    radius: NDArray[np.float64],
+    max_radius: float,
+) -> tuple[IntArray, NDArray[np.float64]]:
+    """:func:`leader_clusters_bounded` in plain Python (for tests)."""
+
+    def directed(dtq: NDArray[np.uint8], src: int) -> float:
+        p = pts[ptr[src] : ptr[src + 1]].astype(np.int64)
+        u, v = p[:, 0] + cx, p[:, 1] + cy
+        h, w = dtq.shape
+        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
+        d = np.full(len(p), 255.0)
+        d[ok] = dtq[v[ok], u[ok]]
+        return float(d.sum() / max(len(p), 1) / DT_QUANT)
+
+    leader = np.full(len(order), -1, dtype=np.int64)
+    out = np.array(radius, dtype=np.float64)
+    for i in order:
+        if leader[i] >= 0:
+            continue
+        leader[i] = i
+        for j in knn[i]:
+            if j < 0 or leader[j] >= 0:
+                continue
+            d = max(directed(dts[j], i), directed(dts[i], j))
+            if d <= tau and d + radius[j] <= max_radius:
+                leader[j] = i
+                out[i] = max(out[i], d + radius[j])
+    return leader, out
+
+
+@numba.njit(cache=True, nogil=True)
 def pairwise_q(
     dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, cx: int, cy: int
 ) -> NDArray[np.float64]:

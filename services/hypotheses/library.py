@@ -135,6 +135,11 @@ class LibraryParams:
     -----
     shard_poses : int
         Poses per shard (shards are independent units of work).
+    merge_fanout : int
+        Inputs per merge: while an elevation set has more shards (or merged groups) than this,
+        groups of at most this many are merged into one (a tree merge, each group a unit of
+        work), so that no merge clusters more than about ``merge_fanout`` inputs' exemplars. A
+        set with at most this many shards is merged in one go (the presets but ``paper``).
     seed : int
     """
 
@@ -160,6 +165,7 @@ class LibraryParams:
     train_distance_m: tuple[float, float] = (2.5, 6.0)
     train_root_noise_m: float = 0.04
     shard_poses: int = 20000
+    merge_fanout: int = 64
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -213,6 +219,7 @@ class LibraryParams:
         need(len(d) == 2 and 0.5 <= d[0] <= d[1], "train_distance_m", "(near, far) metres with 0.5 <= near <= far")
         need(self.train_root_noise_m >= 0, "train_root_noise_m", ">= 0")
         need(self.shard_poses >= 100, "shard_poses", ">= 100")
+        need(isinstance(self.merge_fanout, int) and self.merge_fanout >= 2, "merge_fanout", "an integer >= 2")
 
     # -- derived --------------------------------------------------------------------------------------
     def angle_states(self) -> list[NDArray[np.float64]]:
@@ -293,6 +300,7 @@ PRESETS: dict[str, LibraryParams] = {
         n_train=3000,
         n_validate=500,
         shard_poses=200000,
+        merge_fanout=16,
     ),
 }
 """``tiny`` (tests, demo), ``default`` (the benchmark), ``paper`` (the paper's discretisation)."""

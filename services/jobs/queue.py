@@ -11,10 +11,15 @@ from services.settings import Settings
 DETECT_TASK = "posetrellis.detect_chunk"
 TRAJECTORY_TASK = "posetrellis.trajectory"
 RECONCILE_TASK = "posetrellis.reconcile"
+LIBRARY_SHARD_TASK = "posetrellis.library_shard"
+LIBRARY_GROUP_TASK = "posetrellis.library_merge_group"
+LIBRARY_MERGE_TASK = "posetrellis.library_merge"
 
 FRAMES_QUEUE = "frames"
 TRAJECTORY_QUEUE = "trajectory"
-QUEUES = (FRAMES_QUEUE, TRAJECTORY_QUEUE)
+LIBRARY_QUEUE = "library"
+"""Exemplar library builds (``posetrellis library build --distributed``); ``posetrellis worker --queues library``."""
+QUEUES = (FRAMES_QUEUE, TRAJECTORY_QUEUE, LIBRARY_QUEUE)
 
 
 def celery_config(settings: Settings) -> dict[str, Any]:
@@ -45,6 +50,9 @@ def celery_config(settings: Settings) -> dict[str, Any]:
             DETECT_TASK: {"queue": FRAMES_QUEUE},
             TRAJECTORY_TASK: {"queue": TRAJECTORY_QUEUE},
             RECONCILE_TASK: {"queue": TRAJECTORY_QUEUE},
+            LIBRARY_SHARD_TASK: {"queue": LIBRARY_QUEUE},
+            LIBRARY_GROUP_TASK: {"queue": LIBRARY_QUEUE},
+            LIBRARY_MERGE_TASK: {"queue": LIBRARY_QUEUE},
         },
         "beat_schedule": {
             "reconcile": {"task": RECONCILE_TASK, "schedule": max(5.0, settings.stall_seconds / 4)},

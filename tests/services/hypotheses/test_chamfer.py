@@ -6,6 +6,8 @@ from services.hypotheses.chamfer import (
     best_in_window,
     distance_transform,
     leader_clusters,
+    leader_clusters_bounded,
+    leader_clusters_bounded_reference,
     leader_clusters_reference,
     pairwise_q,
     quantised_dts,
@@ -81,3 +83,27 @@ def test_symmetric_distance_and_leader_clustering_agree_with_references(rng):
     leaders = np.unique(got)
     assert 1 < len(leaders) < 30
     assert all(D[i, got[i]] <= tau for i in ids)
+
+
+def test_bounded_leader_clustering_agrees_with_its_reference_and_with_plain_clustering(rng):
+    ptr, pts = _templates(rng, 30, size=10, count=(20, 40))
+    ids = np.arange(30)
+    dts = quantised_dts(ptr, pts, ids, 15, 15, 31, 31, 8.0)
+    D = pairwise_q(dts, ptr, pts, ids, 15, 15)
+    knn = np.argsort(D, axis=1)[:, :6]
+    tau = float(np.quantile(D[D > 0], 0.2))
+    # items with no members yet (radius 0) and the flat merge's bound: the plain clustering
+    plain = leader_clusters(ids, knn, dts, ptr, pts, 15, 15, tau)
+    got, r = leader_clusters_bounded(ids, knn, dts, ptr, pts, 15, 15, tau, np.zeros(30), 2 * tau)
+    assert np.array_equal(got, plain)
+    assert np.allclose(r, [max([D[i, j] for j in ids if got[j] == i and j != i], default=0.0) for i in ids])
+    # items standing for groups: the bound keeps the sum of hops below max_radius, so fewer merge
+    radius = rng.uniform(0, tau, 30)
+    got, r = leader_clusters_bounded(ids, knn, dts, ptr, pts, 15, 15, tau, radius, 1.2 * tau)
+    ref, r_ref = leader_clusters_bounded_reference(ids, knn, dts, ptr, pts, 15, 15, tau, radius, 1.2 * tau)
+    assert np.array_equal(got, ref) and np.allclose(r, r_ref)
+    assert len(np.unique(got)) > len(np.unique(plain))
+    for j in ids:
+        i = got[j]
+        if i != j:
+            assert D[i, j] <= tau and D[i, j] + radius[j] <= 1.2 * tau + 1e-9 and r[i] >= D[i, j] + radius[j] - 1e-9
