@@ -20,6 +20,7 @@ PURE = sorted(
         "motion",
         "scene",
         "pipeline",
+        "verify",
     )
     for p in (REPO / "services" / pkg).rglob("*.py")
 )

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Sequence
 from typing import NoReturn
 
-from services.cli import bench, calib, inspect, jobs, synth
+from services.cli import bench, calib, fit, inspect, jobs, synth
 from services.cli import library as library_cli
 from services.cli.errors import CliError
 
@@ -31,7 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (calib, inspect, bench, jobs, synth, library_cli):
+    for module in (calib, inspect, bench, jobs, synth, library_cli, fit):
         module.register(sub)
     return parser
 

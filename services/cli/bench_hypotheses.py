@@ -35,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.cli.errors import CliError
+from services.cli.options import parse_sets, sequence_paths
 
 PAPER_EXEMPLARS = 180_000
 FloatArray = NDArray[np.float64]
@@ -107,27 +108,8 @@ def _config(args: argparse.Namespace) -> Any:
             raise CliError(f"--config {args.config}: {exc}") from None
         if not isinstance(d, dict):
             raise CliError(f"--config {args.config}: expected a JSON object")
-    for item in args.set:
-        if "=" not in item:
-            raise CliError(f"--set expects KEY=VALUE, got {item!r}")
-        k, v = item.split("=", 1)
-        try:
-            d[k] = json.loads(v)
-        except json.JSONDecodeError:
-            d[k] = v
+    d = parse_sets(args.set, d)
     return HypothesisConfig.from_dict(d)
-
-
-def _sequences(data: str) -> list[Path]:
-    path = Path(data)
-    if not path.exists():
-        raise CliError(f"--data {data}: no such file or directory")
-    if path.is_file() or (path / "calibration.json").is_file():
-        return [path]
-    found = sorted(p for p in path.iterdir() if not p.name.startswith(".") and (p / "calibration.json").is_file())
-    if not found:
-        raise CliError(f"--data {data}: holds no sequence (a folder with calibration.json)")
-    return found
 
 
 def _truth_views(seq: Any, index: int, truth: dict[int, FloatArray], rng: np.random.Generator, noise: float) -> Any:
@@ -189,7 +171,7 @@ def _data_frames(args: argparse.Namespace) -> Iterator[_Frame]:
     from services.preprocess import PreprocessConfig, chunk_bounds, preprocess_chunk
 
     rng = np.random.default_rng(args.seed)
-    for path in _sequences(args.data):
+    for path in sequence_paths(args.data):
         with open_sequence(path) as seq:
             if seq.groundtruth is None:
                 raise CliError(f"{path}: no groundtruth.json to compare with")

@@ -40,6 +40,11 @@ def register(sub: Any) -> None:
         help="exemplar library (posetrellis library build) for hypothesis generation; without it only people "
         "and their roots are found",
     )
+    r.add_argument(
+        "--likelihoods",
+        metavar="FILE",
+        help="fitted verification likelihoods (posetrellis fit likelihoods); default the packaged fit",
+    )
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
     r.set_defaults(handler=_run)
@@ -177,8 +182,24 @@ def _run(args: argparse.Namespace) -> int:
 
         lib = load_library(args.library)
         library, library_hash = str(Path(args.library).resolve()), lib.content_hash
+    extra: dict[str, Any] = {}
+    if args.likelihoods:
+        from dataclasses import replace
+
+        from services.io.likelihoods import read_likelihoods
+        from services.verify import VerifyConfig
+
+        lik = read_likelihoods(args.likelihoods)
+        extra["likelihoods"] = lik
+        if lik.expand_margin is not None:
+            extra["verify"] = replace(VerifyConfig(), expand_margin=lik.expand_margin)
     config = PipelineConfig(
-        name=args.config, chunk_size=args.chunk_size, seed=args.seed, library=library, library_hash=library_hash
+        name=args.config,
+        chunk_size=args.chunk_size,
+        seed=args.seed,
+        library=library,
+        library_hash=library_hash,
+        **extra,
     )
     config.check_available()
     settings = get_settings()

@@ -35,7 +35,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from services.body.model import JOINT_NAMES
+from services.body.model import JOINT_NAMES, POSE_NAMES
 from services.geometry.camera import Rig
 from services.io.calibration import read_calibration
 from services.io.files import FormatError, atomic_write_bytes, read_json, write_json
@@ -383,3 +383,46 @@ def write_image(path: str | os.PathLike[str], image: NDArray[Any], jpeg_quality:
 def write_groundtruth(gt: GroundTruth, path: str | os.PathLike[str]) -> None:
     """Write ``groundtruth.json`` atomically."""
     write_json(path, gt.to_dict())
+
+
+@dataclass(frozen=True)
+class TruePoses:
+    """True 13-DOF poses (``groundtruth_angles.json``, written by synth).
+
+    Attributes
+    ----------
+    poses : dict of frame index to dict of person id to ((13,) radians, (3,) metres) tuples
+    bodies : dict of person id to dict
+        Each person's body dimensions (fields of :class:`services.body.model.BodyModel`).
+    """
+
+    poses: dict[int, dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]]
+    bodies: dict[int, dict[str, Any]]
+
+    def people(self, index: int) -> dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+        return self.poses.get(index, {})
+
+
+def read_true_poses(folder: str | os.PathLike[str]) -> TruePoses | None:
+    """Read a sequence folder's ``groundtruth_angles.json``; None when it has none."""
+    path = Path(folder) / "groundtruth_angles.json"
+    if not path.exists():
+        return None
+    doc = read_json(path)
+    where = str(path)
+    if not isinstance(doc, dict) or not isinstance(doc.get("frames"), list):
+        raise FormatError(f'{where}: expected an object with a "frames" list')
+    if list(doc.get("pose_names", [])) != list(POSE_NAMES):
+        raise FormatError(f"{where}: pose_names must be {list(POSE_NAMES)}")
+    bodies = {int(p["id"]): dict(p.get("body") or {}) for p in doc.get("people", []) if isinstance(p, dict)}
+    out: dict[int, dict[int, tuple[NDArray[np.float64], NDArray[np.float64]]]] = {}
+    for fr in doc["frames"]:
+        people = {}
+        for person in fr.get("people", []):
+            angles = np.asarray(person.get("angles"), dtype=np.float64)
+            root = np.asarray(person.get("root"), dtype=np.float64)
+            if angles.shape != (len(POSE_NAMES),) or root.shape != (3,):
+                raise FormatError(f"{where}: frame {fr.get('index')}: each person needs 13 angles and a 3D root")
+            people[int(person["id"])] = (angles, root)
+        out[int(fr["index"])] = people
+    return TruePoses(poses=out, bodies=bodies)

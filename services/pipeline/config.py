@@ -22,17 +22,20 @@ from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 from services.hypotheses.config import HypothesisConfig
+from services.io.likelihoods import read_likelihoods
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
+from services.verify.config import VerifyConfig
+from services.verify.likelihood import Likelihoods
 
 CONFIG_NAMES: tuple[str, ...] = ("s-det", "s-det-pred", "st-det-pred", "papf")
 
-AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "track")
-"""Pipeline stages implemented so far, in order; later stages (verify, temporal, texture) plug in
-between without changing the task graph. ``hypotheses`` runs when a library is configured."""
+AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "verify", "track")
+"""Pipeline stages implemented so far, in order; later stages (temporal, texture) plug in
+between without changing the task graph. ``hypotheses`` and ``verify`` run when a library is configured."""
 
 _NEEDS: dict[str, tuple[str, ...]] = {
-    "s-det": ("preprocess", "hypotheses", "track"),
+    "s-det": ("preprocess", "hypotheses", "verify", "track"),
     "s-det-pred": ("preprocess", "hypotheses", "verify", "temporal"),
     "st-det-pred": ("preprocess", "hypotheses", "verify", "temporal", "texture"),
     "papf": ("preprocess", "papf"),
@@ -79,6 +82,10 @@ class PipelineConfig:
     """Content hash of that library, recorded so that each result says which library made it."""
     keep_candidates: int = 20
     """Candidates per person and frame kept in the stage-1 output (the best by matching score)."""
+    verify: VerifyConfig = field(default_factory=VerifyConfig)
+    likelihoods: Likelihoods = field(default_factory=read_likelihoods)
+    """The fitted likelihoods (``posetrellis fit likelihoods``); default the packaged fit.
+    Stored in full with the result."""
 
     def __post_init__(self) -> None:
         if self.name not in CONFIG_NAMES:
@@ -99,7 +106,9 @@ class PipelineConfig:
     def stages(self) -> tuple[str, ...]:
         """The stages this configuration runs (``hypotheses`` only with a library)."""
         return tuple(
-            s for s in _NEEDS[self.name] if s in AVAILABLE_STAGES and (s != "hypotheses" or self.library is not None)
+            s
+            for s in _NEEDS[self.name]
+            if s in AVAILABLE_STAGES and (s not in ("hypotheses", "verify") or self.library is not None)
         )
 
     def check_available(self) -> None:
@@ -122,6 +131,8 @@ class PipelineConfig:
             "library": self.library,
             "library_hash": self.library_hash,
             "keep_candidates": self.keep_candidates,
+            "verify": self.verify.to_dict(),
+            "likelihoods": self.likelihoods.to_dict(),
             "stages": list(self.stages),
         }
 
@@ -141,6 +152,8 @@ class PipelineConfig:
             library=d.get("library"),
             library_hash=d.get("library_hash"),
             keep_candidates=d.get("keep_candidates", 20),
+            verify=VerifyConfig.from_dict(d.get("verify", {})),
+            likelihoods=Likelihoods.from_dict(d["likelihoods"]) if "likelihoods" in d else read_likelihoods(),
         )
 
 

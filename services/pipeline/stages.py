@@ -25,8 +25,40 @@ from services.pipeline.config import PipelineConfig
 from services.pipeline.evaluate import match_people
 from services.pipeline.track import Tracker
 from services.preprocess import preprocess_chunk
+from services.verify import Measurer, Verified, VerifyConfig, observe, verify
 
 ReadFrame = Callable[[str, int], NDArray[np.uint8]]
+
+_MEASURERS: dict[VerifyConfig, Measurer] = {}
+
+
+def _measurer(config: PipelineConfig) -> Measurer:
+    """One measurer (its mesh) per process and verification configuration."""
+    key = config.verify
+    if key not in _MEASURERS:
+        if len(_MEASURERS) >= 8:
+            _MEASURERS.clear()
+        _MEASURERS[key] = Measurer(config.verify)
+    return _MEASURERS[key]
+
+
+def _finite(values: NDArray[np.float64]) -> list[Any]:
+    return [None if not np.isfinite(v) else round(float(v), 4) for v in values]
+
+
+def verified_payload(v: Verified, keep: int) -> dict[str, Any]:
+    """The JSON form of a person's verified hypotheses (the best ``keep``)."""
+    n = min(len(v), keep)
+    return {
+        "poses": np.round(v.poses[:n], 6).tolist(),
+        "roots": np.round(v.roots[:n], 6).tolist(),
+        "log_likelihood": _finite(v.log_likelihood[:n]),
+        "shape_distance": _finite(v.shape_distance[:n]),
+        "cameras": [int(x) for x in v.cameras[:n]],
+        "part_log_likelihood": [_finite(row) for row in v.part_log_likelihood[:n]],
+        "candidate_rank": [int(x) for x in v.index[:n]],
+        "stats": {k: (round(float(x), 3) if isinstance(x, float) else x) for k, x in v.stats.items()},
+    }
 
 
 def detect_chunk(
@@ -40,13 +72,16 @@ def detect_chunk(
 ) -> list[dict[str, Any]]:
     """Stage 1 for a contiguous chunk of frame indices.
 
-    Pre-processing, then (with a ``library``) single-view hypothesis generation: each person's
-    best ``config.keep_candidates`` candidates (poses, roots, matching scores) go into the payload.
+    Pre-processing, then (with a ``library``) single-view hypothesis generation and multi-view
+    verification of the best ``config.verify.max_hypotheses`` candidates: each person's best
+    ``config.keep_candidates`` candidates (poses, roots, matching scores) and best
+    ``config.verify.keep`` verified hypotheses (:func:`verified_payload`) go into the payload.
 
     Returns
     -------
     list of dict, one per frame: ``frame_index``, ``payload`` (JSON-ready: ``people`` with
-    ``position``, ``lower``, ``upper``, ``height_m``, ``n_voxels``, ``views`` and ``candidates``;
+    ``position``, ``lower``, ``upper``, ``height_m``, ``n_voxels``, ``views``, ``candidates`` and
+    ``hypotheses``;
     ``timings_ms``), ``candidate_count`` and ``seconds`` (compute time of the frame).
     """
     if (library is None) != (config.library is None):
@@ -54,8 +89,25 @@ def detect_chunk(
     start = time.perf_counter()
     frames = preprocess_chunk(read_frame, rig, list(chunk), list(all_indices), config.preprocess, backgrounds)
     candidates: list[dict[int, Any]] = []
+    verified: list[dict[int, Verified]] = []
     if library is not None:
         candidates = [generate_candidates(fp, rig, library, config.hypotheses) for fp in frames]
+        measurer = _measurer(config)
+        m = config.verify.max_hypotheses
+        for fp, cands in zip(frames, candidates, strict=True):
+            verified.append(
+                {
+                    pid: verify(
+                        observe(fp, pid, rig, config.verify),
+                        c.poses[:m],
+                        c.roots[:m],
+                        config.likelihoods,
+                        config.verify,
+                        measurer,
+                    )
+                    for pid, c in cands.items()
+                }
+            )
     total = time.perf_counter() - start
     rows = []
     for k, fp in enumerate(frames):
@@ -73,6 +125,9 @@ def detect_chunk(
                     "scores": np.round(c.scores[:n], 6).tolist(),
                     "total": len(c),
                 }
+            hyps: dict[str, Any] = {"poses": [], "roots": []}
+            if verified and person.id in verified[k]:
+                hyps = verified_payload(verified[k][person.id], config.verify.keep)
             views = [
                 {
                     "camera": v.camera,
@@ -93,6 +148,7 @@ def detect_chunk(
                     "n_voxels": int(person.n_voxels),
                     "views": views,
                     "candidates": kept,
+                    "hypotheses": hyps,
                 }
             )
         rows.append(
@@ -138,10 +194,10 @@ class TrajectoryStage:
         people = list(payload.get("people", []))
         roots = np.array([p["position"] for p in people], dtype=np.float64).reshape(-1, 3)
         ids = self.tracker.step(roots)
-        # s-det: each person's best hypothesis (by matching score until multi-view verification lands)
+        # s-det: each person's best verified hypothesis
         answers: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
         for p in people:
-            cand = p.get("candidates") or {}
+            cand = p.get("hypotheses") or {}
             if cand.get("poses"):
                 answers.append(
                     (np.asarray(cand["poses"][0], dtype=np.float64), np.asarray(cand["roots"][0], dtype=np.float64))

@@ -17,8 +17,8 @@ def _rasterize(
     uv: NDArray[np.float64],
     depth: NDArray[np.float64],
     faces: NDArray[np.int32],
-    face_label: NDArray[np.uint8],
-    labels: NDArray[np.uint8],
+    face_label: NDArray[np.integer],
+    labels: NDArray[np.integer],
     zbuf: NDArray[np.float32],
     perspective: bool,
     near: float,
@@ -134,6 +134,29 @@ def rasterize(
     uv, depth, faces, lab, labels, zbuf = _prepare(uv, depth, faces, face_label, width, height)
     _rasterize_jit(uv, depth, faces, lab, labels, zbuf, perspective, near)
     return labels, zbuf
+
+
+def rasterize_faces(
+    uv: NDArray[np.float64],
+    depth: NDArray[np.float64],
+    faces: NDArray[np.int32],
+    width: int,
+    height: int,
+    perspective: bool = True,
+    near: float = 1e-3,
+) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
+    """:func:`rasterize` writing each pixel's nearest triangle index instead of a label.
+
+    Returns
+    -------
+    face : (height, width) int32 array
+        Index into ``faces`` of the nearest triangle, -1 where nothing was drawn.
+    depth : (height, width) float32 array, ``inf`` where nothing was drawn
+    """
+    uv, depth, faces, _, _, zbuf = _prepare(uv, depth, faces, np.ones(len(faces), np.uint8), width, height)
+    ids = np.full((height, width), -1, dtype=np.int32)
+    _rasterize_jit(uv, depth, faces, np.arange(len(faces), dtype=np.int32), ids, zbuf, perspective, near)
+    return ids, zbuf
 
 
 def rasterize_reference(

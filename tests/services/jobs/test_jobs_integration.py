@@ -46,7 +46,7 @@ def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, sc
 
     lib = load_library(tiny_library_path)
     config = replace(cheap_config(chunk_size=6), library=str(tiny_library_path), library_hash=lib.content_hash)
-    assert config.stages == ("preprocess", "hypotheses", "track")
+    assert config.stages == ("preprocess", "hypotheses", "verify", "track")
     with open_sequence(scene) as seq:
         reference = run_direct(seq, config, library=lib)
     redis_pg.start_worker()
@@ -60,7 +60,9 @@ def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, sc
     assert all(p["joints"] is not None and len(p["angles"]) == 13 and p["candidates"] > 0 for p in people)
     errors = [p["error_cm"] for p in people if p["error_cm"] is not None]
     assert errors and doc["summary"]["mean_error_cm"] == pytest.approx(sum(errors) / len(errors))
-    assert doc["summary"]["mean_error_cm"] < 60.0  # single-view matching only: coarse, but on the person
+    assert doc["summary"]["mean_error_cm"] < 60.0  # the tiny library, single frames: coarse, but on the person
+    hyps = doc["config"]["likelihoods"]
+    assert hyps["format"] == "posetrellis-likelihoods" and hyps["provenance"]["sequences"]
 
 
 def test_a_worker_killed_mid_task_loses_nothing(redis_pg, scene, direct):

@@ -7,7 +7,7 @@ from services.body.superquadric import surface_points
 from services.geometry.camera import Camera, OrthographicCamera
 from services.geometry.rigs import default_rig
 from services.render.model import ModelRenderer, occlusion_edges, silhouette_edges
-from services.render.raster import rasterize, rasterize_reference
+from services.render.raster import rasterize, rasterize_faces, rasterize_reference
 
 
 @pytest.fixture(scope="module")
@@ -75,6 +75,19 @@ def test_silhouette_agrees_with_opencv_convex_hull_union(renderer):
         assert (cv2.dilate(ref, np.ones((3, 3), np.uint8)) > 0)[sil].mean() > 0.999
         ref_b = ref > 0
         assert (sil & ref_b).sum() / (sil | ref_b).sum() > 0.9
+
+
+def test_face_ids_agree_with_labels_and_depth(renderer):
+    cam = Camera.look_at("c", [3, 0, 1.2], [0, 0, 1.0], 96, 72, 90.0)
+    V = renderer.vertices(POSES[1], [0, 0, 1.0])
+    uv, z = cam.project(V), cam.depth(V)
+    lab = (renderer.mesh.face_part + 1).astype(np.uint8)
+    labels, depth = rasterize(uv, z, renderer.mesh.faces, lab, 96, 72)
+    ids, depth_ids = rasterize_faces(uv, z, renderer.mesh.faces, 96, 72)
+    assert ids.dtype == np.int32 and (ids >= 0).sum() > 100
+    np.testing.assert_array_equal(ids >= 0, labels > 0)
+    np.testing.assert_array_equal(np.where(ids >= 0, lab[ids], 0), labels)
+    np.testing.assert_array_equal(depth_ids, depth)
 
 
 def test_numba_rasterizer_matches_the_plain_reference(renderer, rng):

@@ -1,0 +1,183 @@
+"""``posetrellis fit likelihoods``: fit verification's gammas and clustering threshold on training sequences."""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from services.cli.errors import CliError
+from services.cli.options import sequence_paths
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("fit", help="fit models on training data")
+    fsub = p.add_subparsers(dest="fit_command", metavar="WHAT", parser_class=type(p))
+    fsub.required = True
+    f = fsub.add_parser(
+        "likelihoods",
+        help="fit the shape, per-part and texture gammas (and the clustering threshold) on training sequences",
+        description=(
+            "Pre-process training sequences (groundtruth_angles.json required), measure the true poses' shape "
+            "distances per camera (Eq. 6 terms), per part, and texture distances (Eq. 7, texture acquired "
+            "--texture-lag frames earlier), and fit gamma distributions by maximum likelihood. With --library, "
+            "also verify each frame's candidates exhaustively and choose the hypothesis-clustering threshold by "
+            "cross-validation over the sequences. Only training data: a sequence made from a benchmark clip of "
+            "the split file (its synth.json says) is refused, and so is one without synth.json unless "
+            "--allow-unlabelled. Writes the artifact (with its provenance) to --out."
+        ),
+    )
+    f.add_argument(
+        "--data", action="append", required=True, metavar="DIR", help="a sequence or a folder of them (repeatable)"
+    )
+    f.add_argument("--out", required=True, metavar="FILE", help="where to write the likelihoods JSON")
+    f.add_argument("--library", metavar="DIR", help="exemplar library: also cross-validate the clustering threshold")
+    f.add_argument("--frames", type=int, default=None, metavar="N", help="use the first N frames of each sequence")
+    f.add_argument("--stride", type=int, default=3, metavar="S", help="use every S-th frame (default 3)")
+    f.add_argument(
+        "--texture-lag", type=int, default=5, metavar="L", help="texture acquired L frames earlier (default 5)"
+    )
+    f.add_argument(
+        "--tolerance-cm", type=float, default=0.5, help="clustering may cost at most this top-1 error (default 0.5)"
+    )
+    f.add_argument(
+        "--allow-unlabelled", action="store_true", help="accept sequences without synth.json (your own captures)"
+    )
+    f.add_argument("--no-progress", action="store_true")
+    f.set_defaults(handler=_fit_likelihoods)
+
+
+def sequence_folders(data: list[str]) -> list[Path]:
+    """The sequence folders under each ``--data`` (a sequence itself, or a folder of them)."""
+    out = [p for d in data for p in sequence_paths(d)]
+    archives = [p for p in out if p.is_file()]
+    if archives:
+        raise CliError(f"{archives[0]}: fit needs sequence folders, not archives (extract it first)")
+    return out
+
+
+def check_training(folder: Path, allow_unlabelled: bool) -> None:
+    """Refuse a sequence made from benchmark clips (never fit on benchmark data)."""
+    from services.scene.synth import read_split
+
+    meta = folder / "synth.json"
+    if not meta.exists():
+        if allow_unlabelled:
+            return
+        raise CliError(
+            f"{folder}: no synth.json, so it cannot be told to be training data "
+            "(use --allow-unlabelled for your own captures)"
+        )
+    doc = json.loads(meta.read_text(encoding="utf-8"))
+    benchmark = {Path(c).name for c in read_split()["benchmark"]}
+    used = {c for person in doc.get("people", []) for c in person.get("clips", [])}
+    bad = sorted(used & benchmark)
+    if bad:
+        raise CliError(
+            f"{folder}: made from benchmark clips ({', '.join(bad[:3])}); "
+            "fit on training sequences only (synth --preset train)"
+        )
+
+
+def _command(args: argparse.Namespace) -> str:
+    """The command line that reproduces this fit."""
+    parts = ["posetrellis", "fit", "likelihoods"]
+    for d in args.data:
+        parts += ["--data", d]
+    parts += ["--out", args.out]
+    if args.library:
+        parts += ["--library", args.library]
+    if args.frames:
+        parts += ["--frames", str(args.frames)]
+    parts += ["--stride", str(args.stride), "--texture-lag", str(args.texture_lag)]
+    parts += ["--tolerance-cm", str(args.tolerance_cm)]
+    if args.allow_unlabelled:
+        parts.append("--allow-unlabelled")
+    return shlex.join(parts)
+
+
+def _fit_likelihoods(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from services.hypotheses import load_library
+    from services.io.likelihoods import write_likelihoods
+    from services.io.sequence import load_sequence
+    from services.pipeline.config import PipelineConfig
+    from services.pipeline.fitting import Collected, collect
+    from services.verify import GROUPS, Distances, Gamma, Likelihoods, score
+    from services.verify.fit import ClusterRecord, cross_validate_margin, fit_likelihoods
+
+    if args.stride < 1 or args.texture_lag < 1 or (args.frames is not None and args.frames < 1):
+        raise CliError("--stride, --texture-lag and --frames must be at least 1")
+    folders = sequence_folders(args.data)
+    for f in folders:
+        check_training(f, args.allow_unlabelled)
+    library = load_library(args.library) if args.library else None
+    # the distances do not depend on the likelihoods being fitted: a flat placeholder until they are
+    flat = Gamma(1.0, 1.0)
+    config = PipelineConfig(likelihoods=Likelihoods(flat, {g: flat for g in GROUPS}, provenance={"about": "unfitted"}))
+    total = 0
+    for f in folders:
+        n = load_sequence(f).n_frames
+        total += min(n, args.frames) if args.frames else n
+    out = Collected()
+    start = time.perf_counter()
+    with tqdm(
+        total=total, desc="fit likelihoods", unit="frame", file=sys.stderr, disable=True if args.no_progress else None
+    ) as bar:
+        for f in folders:
+            collect(f, config, library, out, args.frames, args.stride, args.texture_lag, progress=bar.update)
+    provenance: dict[str, Any] = {
+        "command": _command(args),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "sequences": out.sequences,
+        "frames": out.frames,
+        "person_frames": out.person_frames,
+        "stride": args.stride,
+        "texture_lag": args.texture_lag,
+        "verify": config.verify.to_dict(),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    fitted = fit_likelihoods(out.samples, provenance)
+    margin = None
+    if library is not None:
+        records = []
+        for c in out.candidates:
+            d = Distances(c.views, np.full((*c.views.shape, 3), np.nan))
+            ll, _ = score(d, fitted)
+            records.append(ClusterRecord(c.group, ll, c.error_cm, c.labels, c.leaders))
+        cv = cross_validate_margin(records, tolerance_cm=args.tolerance_cm)
+        margin = cv["margin"]
+        provenance["library"] = {"path": str(Path(args.library).resolve()), "content_hash": library.content_hash}
+        provenance["cross_validation"] = cv
+    fitted = Likelihoods(fitted.shape, fitted.parts, fitted.texture, margin, provenance)
+    write_likelihoods(fitted, args.out)
+    print(
+        f"fitted on {out.person_frames} person-frames of {len(out.sequences)} sequences "
+        f"in {provenance['seconds']} s -> {args.out}"
+    )
+    print(
+        f"  shape per camera: k={fitted.shape.k:.3f} theta={fitted.shape.theta:.3f} px "
+        f"(mean {fitted.shape.mean:.2f}, n={fitted.shape.n})"
+    )
+    for g, gam in fitted.parts.items():
+        print(f"  {g}: k={gam.k:.3f} theta={gam.theta:.3f} px (mean {gam.mean:.2f}, n={gam.n})")
+    if fitted.texture is not None:
+        t = fitted.texture
+        print(f"  texture per camera: k={t.k:.3f} theta={t.theta:.4f} (mean {t.mean:.3f}, n={t.n})")
+    if margin is not None:
+        h = provenance["cross_validation"]["held_out"]
+        print(
+            f"  clustering threshold {margin} nats "
+            f"(cross-validated, {provenance['cross_validation']['folds']} folds): held-out "
+            f"top-1 {h['top1_error_cm']:.1f} cm vs {h['exhaustive_top1_error_cm']:.1f} cm exhaustive, "
+            f"agreement {h['agreement']:.2f}, speed-up {h['speedup']:.2f}x"
+        )
+    return 0

@@ -1,0 +1,36 @@
+"""Options several commands share: ``--data`` folders of sequences and ``--set KEY=VALUE`` overrides."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from services.cli.errors import CliError
+
+
+def sequence_paths(data: str) -> list[Path]:
+    """A sequence (a folder with ``calibration.json``, or an archive), or the sequences in a folder."""
+    path = Path(data)
+    if not path.exists():
+        raise CliError(f"--data {data}: no such file or directory")
+    if path.is_file() or (path / "calibration.json").is_file():
+        return [path]
+    found = sorted(p for p in path.iterdir() if not p.name.startswith(".") and (p / "calibration.json").is_file())
+    if not found:
+        raise CliError(f"--data {data}: holds no sequence (a folder with calibration.json)")
+    return found
+
+
+def parse_sets(items: list[str], into: dict[str, Any] | None = None) -> dict[str, Any]:
+    """``--set KEY=VALUE`` items as a dict (VALUE parsed as JSON, else kept as a string)."""
+    out = dict(into or {})
+    for item in items:
+        if "=" not in item:
+            raise CliError(f"--set expects KEY=VALUE, got {item!r}")
+        k, v = item.split("=", 1)
+        try:
+            out[k] = json.loads(v)
+        except json.JSONDecodeError:
+            out[k] = v
+    return out

@@ -1,0 +1,401 @@
+"""What verification measures: the shape distance (Eq. 6) and the texture distance (Eq. 7).
+
+For each person and camera an :class:`ViewObservation` holds a window around the region of
+interest (widened by ``VerifyConfig.window_pad``), the distance transform of the pre-processing's
+Canny edges there (image pixels, truncated), the matching scale and, for texture, the window of the
+image in normalised RGB (``r = R / L`` with ``L`` the image's mean ``R + G + B``, section 3.7).
+
+A hypothesis is rendered into each window (:func:`services.render.raster.rasterize`, the same
+z-buffer as every other rendering of the model); its silhouette contour pixels look up the distance
+transform. ``D_c`` is their mean, converted to pixels at the pre-processing scale (``x scale``) so
+that near and far cameras weigh alike, per camera and per part group (contour pixels labelled by the
+part they belong to). The texture distance of a camera is the mean, over the model pixels whose
+triangle has a texture, of the Euclidean distance between the texture's and the image's
+normalised colours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from services.body.model import DEFAULT_BODY, PART_GROUPS, PART_NAMES, BodyMesh, BodyModel, body_mesh, posed_vertices
+from services.geometry.camera import Camera, Rig
+from services.preprocess.results import FramePreprocess
+from services.render.model import silhouette_edges
+from services.render.raster import rasterize, rasterize_faces
+from services.verify.config import VerifyConfig
+
+FloatArray = NDArray[np.float64]
+GROUPS: tuple[str, ...] = tuple(PART_GROUPS)
+MAX_CONTOUR_POINTS = 256
+"""The image contour is subsampled evenly to at most this many points per view."""
+
+
+@dataclass(frozen=True, eq=False)
+class ViewObservation:
+    """One camera's evidence about one person.
+
+    Attributes
+    ----------
+    camera_index : int
+        Index in the rig.
+    camera : Camera
+    window : (u0, v0, w, h) ints, pixels
+        Where hypotheses are rendered (the ROI widened, clipped to the image).
+    distance : (h, w) float32 array, image pixels
+        Distance to the nearest image edge, truncated at the cap.
+    scale : float
+        Pre-processing scale: image pixels times ``scale`` are pixels at the matching scale.
+    cap : float
+        The truncation, image pixels.
+    image : (h, w, 3) float32 array or None
+        Normalised RGB of the window (for texture).
+    contour : (M, 2) int array or None
+        ``(row, col)`` in the window of the person's foreground contour above the hips (the improved
+        mask's boundary; the model has no legs), for the image-to-model direction of the chamfer.
+    """
+
+    camera_index: int
+    camera: Camera
+    window: tuple[int, int, int, int]
+    distance: NDArray[np.float32]
+    scale: float
+    cap: float
+    image: NDArray[np.float32] | None = None
+    contour: NDArray[np.int64] | None = None
+
+
+def normalised_rgb(image: NDArray[np.uint8]) -> NDArray[np.float32]:
+    """``(H, W, 3)`` RGB (or BGR, the order is kept) divided by the image's mean ``R + G + B`` (section 3.7).
+
+    Each channel averages about 1/3 over the image; multiplying every pixel by a constant (a global
+    light change) leaves it unchanged.
+    """
+    a = np.asarray(image, dtype=np.float32)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) colour image, got shape {a.shape}")
+    luminance = float(a.sum(axis=2).mean())
+    out: NDArray[np.float32] = a / max(luminance, 1e-6)
+    return out
+
+
+def observe(
+    frame: FramePreprocess,
+    person: int,
+    rig: Rig,
+    config: VerifyConfig,
+    images: dict[str, NDArray[np.uint8]] | None = None,
+) -> list[ViewObservation]:
+    """The observations of one person in one pre-processed frame, one per camera that sees them.
+
+    Parameters
+    ----------
+    frame : FramePreprocess
+    person : int
+        ``PersonDetection.id``.
+    rig : Rig
+    config : VerifyConfig
+    images : dict of camera name to (H, W, 3) uint8 array, optional
+        The frame's images, for the texture distance.
+    """
+    ids = [p.id for p in frame.people]
+    if person not in ids:
+        raise ValueError(f"frame {frame.index} has no person {person}; it has {ids}")
+    out = []
+    for view in frame.views_of(person):
+        u0, v0, w, h = view.bbox
+        if not view.visible or w == 0 or h == 0 or not view.edges.any():
+            continue
+        k = rig.names.index(view.camera)
+        cam = rig.cameras[k]
+        pu, pv = int(np.rint(w * config.window_pad)), int(np.rint(h * config.window_pad))
+        a0, b0 = max(u0 - pu, 0), max(v0 - pv, 0)
+        a1, b1 = min(u0 + w + pu, cam.width), min(v0 + h + pv, cam.height)
+        edges = np.zeros((b1 - b0, a1 - a0), dtype=np.uint8)
+        edges[v0 - b0 : v0 - b0 + h, u0 - a0 : u0 - a0 + w] = view.edges
+        dt = cv2.distanceTransform(np.where(edges > 0, 0, 255).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+        cap = config.dt_cap_px / max(float(view.scale), 1e-9)
+        contour = None
+        if config.back_weight > 0:
+            mask = np.zeros_like(edges, dtype=bool)
+            mask[v0 - b0 : v0 - b0 + h, u0 - a0 : u0 - a0 + w] = view.mask
+            person_root = frame.people[ids.index(person)].position
+            hip = cam.project(person_root - [0.0, 0.0, config.hip_drop_m])[0]
+            rows, cols = np.nonzero(silhouette_edges(mask))
+            above = rows + b0 < hip[1]
+            contour = np.stack([rows[above], cols[above]], axis=1).astype(np.int64)
+            contour = np.ascontiguousarray(contour[:: max(1, -(-len(contour) // MAX_CONTOUR_POINTS))])
+        image = None
+        if images is not None and view.camera in images:
+            image = np.ascontiguousarray(normalised_rgb(images[view.camera])[b0:b1, a0:a1])
+        out.append(
+            ViewObservation(
+                camera_index=k,
+                camera=cam,
+                window=(a0, b0, a1 - a0, b1 - b0),
+                distance=np.minimum(dt, cap).astype(np.float32),
+                scale=float(view.scale),
+                cap=float(cap),
+                image=image,
+                contour=contour,
+            )
+        )
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _contour_sums(
+    labels: NDArray[np.uint8],
+    distance: NDArray[np.float32],
+    group_of: NDArray[np.int64],
+    points: NDArray[np.int64],
+    cap: float,
+) -> tuple[FloatArray, float]:
+    """Chamfer sums of a rendered model against one observation.
+
+    A contour pixel is a model pixel with a 4-neighbour outside the model or on the window border.
+    Returns ``(sums, back)``: ``sums`` ``(1 + G, 2)`` holds the sum of ``distance`` over the contour
+    pixels and their count, in row 0 for all, in row ``1 + g`` for group ``g``; ``back`` is the mean over
+    ``points`` ``(M, 2)`` (rows, cols) of the distance to the nearest contour pixel, truncated at
+    ``cap`` (NaN without points or contour).
+    """
+    height, width = labels.shape
+    n_groups = int(group_of.max()) + 1
+    out = np.zeros((1 + n_groups, 2))
+    rows = np.empty(height * width, dtype=np.int64)
+    cols = np.empty(height * width, dtype=np.int64)
+    n = 0
+    for r in range(height):
+        for c in range(width):
+            lab = labels[r, c]
+            if lab == 0:
+                continue
+            edge = (
+                r == 0
+                or c == 0
+                or r == height - 1
+                or c == width - 1
+                or labels[r - 1, c] == 0
+                or labels[r + 1, c] == 0
+                or labels[r, c - 1] == 0
+                or labels[r, c + 1] == 0
+            )
+            if not edge:
+                continue
+            d = distance[r, c]
+            g = group_of[lab]
+            out[0, 0] += d
+            out[0, 1] += 1.0
+            out[1 + g, 0] += d
+            out[1 + g, 1] += 1.0
+            rows[n] = r
+            cols[n] = c
+            n += 1
+    if n == 0 or points.shape[0] == 0:
+        return out, np.nan
+    cap2 = cap * cap
+    total = 0.0
+    for k in range(points.shape[0]):
+        pr, pc = points[k, 0], points[k, 1]
+        best = cap2
+        for e in range(n):
+            dr = rows[e] - pr
+            dc = cols[e] - pc
+            d2 = float(dr * dr + dc * dc)
+            if d2 < best:
+                best = d2
+        total += np.sqrt(best)
+    return out, total / points.shape[0]
+
+
+def contour_sums_reference(
+    labels: NDArray[np.uint8],
+    distance: NDArray[np.float32],
+    group_of: NDArray[np.int64],
+    points: NDArray[np.int64],
+    cap: float,
+) -> tuple[FloatArray, float]:
+    """:func:`_contour_sums` with numpy and OpenCV's distance transform (for tests)."""
+    edges = silhouette_edges(labels > 0)
+    n_groups = int(group_of.max()) + 1
+    out = np.zeros((1 + n_groups, 2))
+    out[0] = distance[edges].astype(np.float64).sum(), edges.sum()
+    g = group_of[labels]
+    for k in range(n_groups):
+        sel = edges & (g == k) & (labels > 0)
+        out[1 + k] = distance[sel].astype(np.float64).sum(), sel.sum()
+    if not edges.any() or len(points) == 0:
+        return out, float("nan")
+    dt = cv2.distanceTransform(np.where(edges, 0, 255).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return out, float(np.minimum(dt[points[:, 0], points[:, 1]], cap).mean())
+
+
+@dataclass(frozen=True, eq=False)
+class Distances:
+    """Distances of N hypotheses over C observations.
+
+    Attributes
+    ----------
+    views : (N, C) float array, pixels at the matching scale
+        ``D_c`` per observation; NaN where the model left no contour in the window.
+    parts : (N, C, G) float array
+        Per part group (:data:`GROUPS` order); NaN where the group has no contour pixel there.
+    texture : (N, C) float array or None
+        Texture distance per observation; NaN where no textured pixel is visible.
+    """
+
+    views: FloatArray
+    parts: FloatArray
+    texture: FloatArray | None = None
+
+    @property
+    def shape_sum(self) -> FloatArray:
+        """(N,) ``D_s`` of Eq. 6: the sum over the observations that measured it."""
+        out: FloatArray = np.nansum(self.views, axis=1)
+        return out
+
+    @property
+    def shape_count(self) -> NDArray[np.int64]:
+        out: NDArray[np.int64] = np.isfinite(self.views).sum(axis=1)
+        return out
+
+
+class Measurer:
+    """Renders hypotheses and measures their distances; holds the model mesh.
+
+    Parameters
+    ----------
+    config : VerifyConfig
+    body : BodyModel
+    """
+
+    def __init__(self, config: VerifyConfig, body: BodyModel = DEFAULT_BODY) -> None:
+        self.config = config
+        self.body = body
+        self.mesh: BodyMesh = body_mesh(body, *config.mesh)
+        self._face_label = (self.mesh.face_part + 1).astype(np.uint8)
+        group_of = np.zeros(len(PART_NAMES) + 1, dtype=np.int64)
+        for g, parts in enumerate(PART_GROUPS.values()):
+            for p in parts:
+                group_of[PART_NAMES.index(p) + 1] = g
+        self._group_of = group_of
+
+    def measure(
+        self,
+        observations: list[ViewObservation],
+        poses: FloatArray,
+        roots: FloatArray,
+        texture: TextureModel | None = None,
+    ) -> Distances:
+        """Distances of hypotheses ``poses (N, 13)`` at ``roots (N, 3)`` in every observation."""
+        P = np.asarray(poses, dtype=np.float64).reshape(-1, 13)
+        X = np.asarray(roots, dtype=np.float64).reshape(-1, 3)
+        if P.shape[0] != X.shape[0]:
+            raise ValueError(f"poses and roots must have the same length, got {P.shape[0]} and {X.shape[0]}")
+        if texture is not None and texture.colors.shape[0] != self.mesh.faces.shape[0]:
+            raise ValueError(
+                f"texture has {texture.colors.shape[0]} triangles, the verification mesh {self.mesh.faces.shape[0]}"
+            )
+        N, C, G = P.shape[0], len(observations), len(GROUPS)
+        views = np.full((N, C), np.nan)
+        parts = np.full((N, C, G), np.nan)
+        tex = np.full((N, C), np.nan)
+        if N == 0 or C == 0:
+            return Distances(views, parts, None if texture is None else tex)
+        V = posed_vertices(self.mesh, P, X, self.body)
+        for c, ob in enumerate(observations):
+            u0, v0, w, h = ob.window
+            flat = V.reshape(-1, 3)
+            uv = (ob.camera.project(flat) - [u0, v0]).reshape(N, -1, 2)
+            z = ob.camera.depth(flat).reshape(N, -1)
+            points = ob.contour if ob.contour is not None else np.zeros((0, 2), dtype=np.int64)
+            for n in range(N):
+                if texture is None or ob.image is None:
+                    labels, _ = rasterize(uv[n], z[n], self.mesh.faces, self._face_label, w, h)
+                else:
+                    ids, _ = rasterize_faces(uv[n], z[n], self.mesh.faces, w, h)
+                    labels = np.where(ids >= 0, self._face_label[np.maximum(ids, 0)], 0).astype(np.uint8)
+                    tex[n, c] = texture_distance(ids, ob.image, texture)
+                sums, back = _contour_sums(labels, ob.distance, self._group_of, points, ob.cap)
+                if sums[0, 1] > 0:
+                    views[n, c] = sums[0, 0] / sums[0, 1] * ob.scale
+                    if np.isfinite(back):
+                        bw = self.config.back_weight
+                        views[n, c] = (1.0 - bw) * views[n, c] + bw * back * ob.scale
+                have = sums[1:, 1] > 0
+                parts[n, c, have] = sums[1:, 0][have] / sums[1:, 1][have] * ob.scale
+        return Distances(views, parts, None if texture is None else tex)
+
+
+@dataclass(frozen=True, eq=False)
+class TextureModel:
+    """A texture map on the verification mesh: a normalised colour per triangle.
+
+    Attributes
+    ----------
+    colors : (F, 3) float32 array
+        Normalised colour of each triangle of the mesh (channel order of the images).
+    valid : (F,) bool array
+        Whether a triangle has a texture (untextured ones are skipped, like the paper's white areas).
+    """
+
+    colors: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+
+
+def texture_distance(face_ids: NDArray[np.int32], image: NDArray[np.float32], texture: TextureModel) -> float:
+    """Mean Euclidean distance (Eq. 7's inner term) over the pixels whose triangle is textured; NaN if none."""
+    f = face_ids.ravel()
+    sel = f >= 0
+    sel[sel] = texture.valid[f[sel]]
+    if not sel.any():
+        return float("nan")
+    diff = texture.colors[f[sel]] - image.reshape(-1, 3)[sel]
+    return float(np.sqrt((diff.astype(np.float64) ** 2).sum(axis=1)).mean())
+
+
+def acquire_texture(
+    measurer: Measurer,
+    cameras: list[Camera],
+    images: list[NDArray[np.uint8]],
+    pose: FloatArray,
+    root: FloatArray,
+    min_pixels: int = 1,
+) -> TextureModel:
+    """A texture map from one pose seen in several cameras (section 3.7, at triangle resolution).
+
+    Each triangle takes the mean normalised colour of its visible pixels (z-buffered, so parts
+    occluded by other parts are not sampled) in the camera that sees it most frontally (smallest
+    angle between its normal and the ray from the camera); triangles seen by no camera stay
+    untextured.
+    """
+    if len(cameras) != len(images):
+        raise ValueError(f"need one image per camera, got {len(cameras)} cameras and {len(images)} images")
+    mesh = measurer.mesh
+    V = posed_vertices(mesh, np.asarray(pose).reshape(1, 13), np.asarray(root).reshape(1, 3), measurer.body)[0]
+    tri = V[mesh.faces]
+    normal = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    normal /= np.maximum(np.linalg.norm(normal, axis=1, keepdims=True), 1e-12)
+    centre = tri.mean(axis=1)
+    F = len(mesh.faces)
+    best = np.full(F, -np.inf)
+    colors = np.zeros((F, 3), dtype=np.float32)
+    for cam, img in zip(cameras, images, strict=True):
+        ids, _ = rasterize_faces(cam.project(V), cam.depth(V), mesh.faces, cam.width, cam.height)
+        norm = normalised_rgb(img).reshape(-1, 3)
+        f = ids.ravel()
+        sel = f >= 0
+        counts = np.bincount(f[sel], minlength=F)
+        sums = np.stack([np.bincount(f[sel], weights=norm[sel, ch], minlength=F) for ch in range(3)], axis=1)
+        ray = cam.center - centre
+        ray /= np.maximum(np.linalg.norm(ray, axis=1, keepdims=True), 1e-12)
+        facing = np.abs((normal * ray).sum(axis=1))
+        take = (counts >= min_pixels) & (facing > best)
+        best[take] = facing[take]
+        colors[take] = (sums[take] / counts[take, None]).astype(np.float32)
+    return TextureModel(colors=colors, valid=np.isfinite(best))
