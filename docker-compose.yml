@@ -1,5 +1,6 @@
 # posetrellis deployment: PostgreSQL, Redis, a migrate step, the API, generic workers that scale
-# (`docker compose up --scale worker=8`) and one trajectory worker that also runs the periodic
+# (`docker compose up --scale worker=8`; they also take the shards and merges of distributed
+# library builds, `posetrellis library build --distributed` with --out under /data) and one trajectory worker that also runs the periodic
 # recovery of lost messages. Stored sequences and results live on the shared `data` volume, which
 # every worker must see (on several machines: a shared filesystem mounted at /data).
 name: posetrellis
@@ -69,7 +70,7 @@ services:
 
   worker:
     <<: *app
-    command: ["posetrellis", "worker", "--queues", "frames"]
+    command: ["posetrellis", "worker", "--queues", "frames,library"]
     depends_on:
       migrate:
         condition: service_completed_successfully
