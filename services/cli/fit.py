@@ -143,6 +143,8 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
         "stride": args.stride,
         "texture_lag": args.texture_lag,
         "verify": config.verify.to_dict(),
+        "preprocess": config.preprocess.to_dict(),
+        "hypotheses": config.hypotheses.to_dict(),
         "seconds": round(time.perf_counter() - start, 1),
     }
     fitted = fit_likelihoods(out.samples, provenance)

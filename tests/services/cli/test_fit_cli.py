@@ -58,3 +58,14 @@ def test_benchmark_and_unlabelled_sequences_are_refused(smoke, tmp_path, capsys)
     (bench / "groundtruth_angles.json").unlink()
     assert main(["fit", "likelihoods", "--data", str(bench), "--out", str(out), "--allow-unlabelled"]) == 2
     assert "no groundtruth_angles.json" in capsys.readouterr().err
+
+
+def test_run_refuses_a_bad_likelihoods_file_before_storing_anything(smoke, tmp_path, capsys, monkeypatch):
+    monkeypatch.setenv("POSETRELLIS_HOME", str(tmp_path / "home"))
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "posetrellis-likelihoods", "format_version": 1, "shape": {"k": -1}}))
+    argv = ["run", str(smoke), "--config", "s-det", "--out", str(tmp_path / "r.json"), "--likelihoods", str(bad)]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and str(bad) in err[0] and "parts" in err[0]
+    assert not (tmp_path / "home").exists() and not (tmp_path / "r.json").exists()
