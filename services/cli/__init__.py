@@ -8,14 +8,22 @@ from the services), which end the program with exit code 2 and one line on stder
 
 from __future__ import annotations
 
-import argparse
-import sys
-from collections.abc import Sequence
-from typing import NoReturn
+import os
 
-from services.cli import bench, calib, fit, inspect, jobs, synth
-from services.cli import library as library_cli
-from services.cli.errors import CliError
+# Parallelism is by processes (pools, workers): a threaded BLAS inside each only oversubscribes the
+# cores, and its threads wait for a core on a busy machine (a 300,000-point 3x3 product took 100 ms
+# instead of 3 ms here). Set before numpy is first imported; an explicit setting wins.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from typing import NoReturn  # noqa: E402
+
+from services.cli import bench, calib, fit, inspect, jobs, synth  # noqa: E402
+from services.cli import library as library_cli  # noqa: E402
+from services.cli.errors import CliError  # noqa: E402
 
 
 class _Parser(argparse.ArgumentParser):
