@@ -14,6 +14,10 @@ Per sequence, in chunks of ``chunk_frames`` as the job pipeline cuts them:
 * milliseconds per triplet (all cameras of one frame) on one core, without reading the frames;
   ``+warm-up`` spreads the chunks' seeding and warm-up over their frames;
 * for a Pose2Sim project: the distance of the detection to the TRC's hips centre and neck.
+
+With several sequences a last row ``all (N)`` pools them: detections and false positives summed,
+the root error's mean over all matches, IoU and milliseconds averaged over all frames (the JSON
+has it as ``all``).
 """
 
 from __future__ import annotations
@@ -415,6 +419,44 @@ def _config(args: argparse.Namespace) -> Any:
     return PreprocessConfig.from_dict(base)
 
 
+def _pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Figures over all sequences: detections and false positives summed, means weighted by frames or matches."""
+
+    def wmean(key: str, weight: str) -> float | None:
+        pairs = [(r[key], r[weight]) for r in rows if r.get(key) is not None and r.get(weight)]
+        total = sum(w for _, w in pairs)
+        return sum(v * w for v, w in pairs) / total if total else None
+
+    out: dict[str, Any] = {
+        "sequence": f"all ({len(rows)})",
+        "frames": sum(r["frames"] for r in rows),
+        "cameras": max((r["cameras"] for r in rows), default=0),
+        "ms_per_triplet": wmean("ms_per_triplet", "frames"),
+        "cpu_ms_per_triplet": wmean("cpu_ms_per_triplet", "frames"),
+        "ms_per_triplet_with_warmup": wmean("ms_per_triplet_with_warmup", "frames"),
+        "mask_iou_improved": wmean("mask_iou_improved", "frames"),
+        "mask_iou_raw": wmean("mask_iou_raw", "frames"),
+    }
+    truth = [r for r in rows if r.get("true_people") is not None]
+    if truth:
+        n_gt = sum(r["true_people"] for r in truth)
+        matched = [dict(r, matched=round((r["detection_rate"] or 0.0) * r["true_people"])) for r in truth]
+        n_matched = sum(r["matched"] for r in matched)
+        means = [(r["root_error_cm"]["mean"], r["matched"]) for r in matched if r["matched"]]
+        out.update(
+            {
+                "true_people": n_gt,
+                "detection_rate": n_matched / n_gt if n_gt else None,
+                "false_positives": sum(r["false_positives"] for r in truth),
+                "root_error_cm": {
+                    "mean": sum(v * w for v, w in means) / n_matched if n_matched else None,
+                    "median": None,
+                },
+            }
+        )
+    return out
+
+
 def _fmt(x: Any, spec: str) -> str:
     return "-" if x is None else format(x, spec)
 
@@ -425,7 +467,7 @@ def _print_table(rows: list[dict[str, Any]]) -> None:
         f"{'IoU impr':>8} {'IoU raw':>8} {'ms/trip':>8} {'cpu ms':>7} {'+warm':>7}"
     )
     print(head)
-    for r in rows:
+    for r in [*rows, _pooled(rows)] if len(rows) > 1 else rows:
         root = r.get("root_error_cm") or {}
         print(
             f"{r['sequence'][:24]:<24} {r['frames']:>6} {r['cameras']:>4} {_fmt(r.get('detection_rate'), '.3f'):>8} "
@@ -436,7 +478,7 @@ def _print_table(rows: list[dict[str, Any]]) -> None:
             f"{_fmt(r['ms_per_triplet_with_warmup'], '.1f'):>7}"
         )
     for r in rows:
-        for note in r["notes"]:
+        for note in r.get("notes", []):
             print(f"  {r['sequence']}: {note}")
         if "reference" in r:
             ref = r["reference"]
@@ -489,6 +531,7 @@ def _bench_preprocess(args: argparse.Namespace) -> int:
                 "config": config.to_dict(),
                 "match_radius_m": args.match_radius,
                 "rows": rows,
+                "all": _pooled(rows),
             },
         )
     return 0

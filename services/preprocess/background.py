@@ -7,7 +7,9 @@ Robustness measures, each a parameter of :class:`~services.preprocess.config.Pre
 * each frame is divided by its per-channel gain against the seed image (the median of the pixel
   ratios on a sparse grid), so that a global change of illumination is not foreground; pixels
   that the change saturated (or blackened) cannot be restored and are not foreground either;
-* MOG2's shadow detection: shadow pixels (a darker copy of the background's colour) are background;
+* MOG2's shadow detection: shadow pixels (a darker copy of the background's colour) are background,
+  but only where they keep the background's texture (:func:`untextured_shadows`): a grey coat on
+  a grey floor is a darker copy of its colour too, and MOG2 alone would call it shadow;
 * an opening removes speckle, a closing fills small gaps;
 * selective update: the pixels of the people found by carving are not learnt, so that a person
   standing still does not fade into the background while the rest of the scene (moving clutter,
@@ -134,6 +136,56 @@ def clipped_pixels(
     return out
 
 
+def untextured_shadows(
+    image: Image, background: Image, shadow: BoolImage, window: int, min_correlation: float, min_texture: float
+) -> BoolImage:
+    """The shadow pixels that do not keep the background's texture: objects of the background's colour.
+
+    A cast shadow darkens the surface under it and keeps its texture; an object whose colour is a
+    darker copy of the background (grey clothes on a grey floor) does not. Per pixel, the normalised
+    cross-correlation of the grey frame and the grey background image over a ``window`` x ``window``
+    box is compared with ``min_correlation``; where the background is too smooth to tell (its grey
+    standard deviation in the box below ``min_texture`` grey levels) the shadow stays a shadow.
+
+    Parameters
+    ----------
+    image, background : (h, w, 3) uint8 arrays
+        The (compensated) frame and MOG2's background image, processing resolution.
+    shadow : (h, w) bool array
+        MOG2's shadow pixels.
+    window : int
+        Box size in pixels (odd, >= 3).
+    min_correlation : float
+        In [-1, 1].
+    min_texture : float
+        Grey levels.
+
+    Returns
+    -------
+    (h, w) bool array
+        A subset of ``shadow``.
+    """
+    if not shadow.any():
+        return shadow
+    a = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    b = cv2.cvtColor(background, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    size = (window, window)
+
+    def box(x: NDArray[np.float32]) -> NDArray[np.float32]:
+        out = np.asarray(cv2.boxFilter(x, cv2.CV_32F, size, borderType=cv2.BORDER_REFLECT), dtype=np.float32)
+        return out
+
+    ma, mb = box(a), box(b)
+    va = np.maximum(box(a * a) - ma * ma, 0.0)
+    vb = np.maximum(box(b * b) - mb * mb, 0.0)
+    cov = box(a * b) - ma * mb
+    textured = vb >= min_texture**2
+    # + 1: a flat patch on a textured floor (va ~ 0, rounding noise in cov) has no correlation
+    ncc = cov / (np.sqrt(va * vb) + 1.0)
+    out: BoolImage = shadow & textured & (ncc < min_correlation)
+    return out
+
+
 def _ellipse(d: int) -> NDArray[np.uint8]:
     return np.asarray(cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d)), dtype=np.uint8)
 
@@ -205,6 +257,22 @@ class CameraBackground:
         """
         rate = 0.0 if self.config.selective_update else self.config.learning_rate
         raw = np.asarray(self.subtractor.apply(prepared, learningRate=rate), dtype=np.uint8)
+        cfg = self.config
+        if cfg.shadow_texture_window_px:
+            shadow = raw == 127
+            if shadow.any():
+                bg = self.subtractor.getBackgroundImage()
+                if bg is not None and bg.shape == prepared.shape:
+                    raw[
+                        untextured_shadows(
+                            prepared,
+                            np.asarray(bg, dtype=np.uint8),
+                            shadow,
+                            cfg.shadow_texture_window_px,
+                            cfg.shadow_min_correlation,
+                            cfg.shadow_min_texture,
+                        )
+                    ] = 255
         if self.unreliable is not None:
             raw[self.unreliable] = 0
         return clean_mask(raw, self.config)

@@ -12,7 +12,11 @@ Carving is k-of-n at two levels:
   out, at most ``max_excluded_cameras`` of them, the least agreeing first. A camera whose mask is
   empty has agreement 0; ghosts of two people seen by two cameras lower the agreement of a good
   third camera far less. Leaving the camera out rather than allowing a miss in every voxel keeps
-  the carving strict, so that two cameras alone do not make ghost people.
+  the carving strict, so that two cameras alone do not make ghost people. A camera that confirms
+  at least ``camera_keep_confirmed_m3`` of the others' carving in absolute terms is kept whatever
+  its agreement: where the clutter of two cameras crosses in a large phantom, the third, good
+  camera's agreement drops below the threshold although it confirms the whole person, and
+  leaving it out would hand the frame to the two cameras that carve the phantom.
 
 :func:`carve` works coarse to fine: blocks of ``carve_block``:sup:`3` voxels are first tested
 against integral images of the masks (:func:`candidate_blocks`), and only the voxels of blocks that
@@ -277,6 +281,9 @@ def select_cameras(
 ) -> tuple[int, NDArray[np.float64]]:
     """Leave out up to ``max_excluded_cameras`` usable cameras whose agreement is below ``camera_agreement_min``.
 
+    A camera that confirms at least :attr:`PreprocessConfig.camera_keep_voxels` voxels (``agree``)
+    is kept whatever its agreement (module docstring).
+
     Returns
     -------
     used : int
@@ -290,7 +297,12 @@ def select_cameras(
     for c in range(n_cam):
         if usable & (1 << c) and support[c] > 0:
             agreement[c] = agree[c] / support[c]
-    bad = [c for c in range(n_cam) if np.isfinite(agreement[c]) and agreement[c] < config.camera_agreement_min]
+    keep = config.camera_keep_voxels
+    bad = [
+        c
+        for c in range(n_cam)
+        if np.isfinite(agreement[c]) and agreement[c] < config.camera_agreement_min and not (keep and agree[c] >= keep)
+    ]
     bad.sort(key=lambda c: (agreement[c], c))
     used = usable
     for c in bad[: config.max_excluded_cameras]:

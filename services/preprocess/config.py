@@ -24,7 +24,20 @@ class PreprocessConfig:
         Images are resized by this factor before background subtraction; carving reads these masks.
     mog2_history, mog2_var_threshold, mog2_detect_shadows, mog2_shadow_threshold, mog2_n_mixtures,
     mog2_background_ratio, mog2_var_init, mog2_var_min
-        Passed to ``cv2.createBackgroundSubtractorMOG2`` and its setters. Shadows (MOG2's 127) are background.
+        Passed to ``cv2.createBackgroundSubtractorMOG2`` and its setters. Shadows (MOG2's 127) are background
+        unless the texture test below says otherwise (MOG2 alone calls grey clothes on a grey floor
+        shadow: ``mog2_shadow_threshold`` = 0.5 lets a shadow halve the background's brightness).
+    shadow_texture_window_px : int
+        A shadow pixel is foreground where the frame does not keep the background image's texture: the
+        normalised cross-correlation of their grey values over a box of this many pixels (odd; 0: no
+        such test) is below ``shadow_min_correlation``
+        (:func:`services.preprocess.background.untextured_shadows`) ...
+    shadow_min_correlation : float
+    shadow_min_texture : float
+        ... where the background's grey standard deviation in the box is at least this many grey
+        levels (a smooth background cannot tell a shadow from an object of its colour). On the
+        ``train`` preset the test raised the detection rate from 0.88 to 0.98; correlations of 0.3
+        to 0.7 gave the same figures.
     learning_rate : float
         Update rate of the mixture for the chunk's frames, in (0, 1].
     warmup_frames : int
@@ -82,6 +95,11 @@ class PreprocessConfig:
         carving of the others (agreement below ``camera_agreement_min``) are left out of the frame's carving.
     camera_agreement_min : float
         Agreement of a camera: the fraction of the voxels carved by the other cameras that it sees as foreground.
+    camera_keep_confirmed_m3 : float
+        ... but a camera that sees as foreground at least this volume of what the others carve is never
+        left out (0: the relative test alone). A blind camera confirms nothing; a good camera whose
+        agreement is low because the other two carve phantoms where their clutter crosses still
+        confirms the person, and leaving it out would let two cameras alone carve those phantoms.
     voxel_close_iterations, voxel_open_iterations : int
         3D morphology on the occupied voxels (3x3x3 structuring element).
     connectivity : int
@@ -121,6 +139,17 @@ class PreprocessConfig:
         the top of the grid is a phantom from cones of distant clutter, or no person).
     min_person_volume_m3 : float
         Volume it needs (``ceil(volume / voxel_size_m ** 3)`` voxels).
+    max_person_volume_m3 : float
+        Volume a person (with its legs and feet) may have at most (``floor(volume / voxel_size_m ** 3)``
+        voxels): bigger components are clutter or phantoms.
+    max_person_bottom_m : float
+        Height above the ground that a person's lowest voxel may have at most: higher components float
+        (phantoms where the cones of clutter outside the grid cross inside it).
+    grid_side_margin_m : float
+        Drop components that touch a side of the grid with their position within this distance of
+        that side (objects standing outside the grid, cut off by it; 0: no such test).
+    merge_distance_m : float
+        Detections closer than this in the floor plane are joined (one person in pieces; 0: never).
     upper_body_m : float
         The position of a person is the centroid of the voxels within this distance below its highest voxel.
 
@@ -161,6 +190,9 @@ class PreprocessConfig:
     mog2_var_threshold: float = 16.0
     mog2_detect_shadows: bool = True
     mog2_shadow_threshold: float = 0.5
+    shadow_texture_window_px: int = 7
+    shadow_min_correlation: float = 0.5
+    shadow_min_texture: float = 4.0
     mog2_n_mixtures: int = 5
     mog2_background_ratio: float = 0.9
     mog2_var_init: float = 15.0
@@ -191,6 +223,7 @@ class PreprocessConfig:
     voxel_max_misses: int = 0
     max_excluded_cameras: int = 1
     camera_agreement_min: float = 0.1
+    camera_keep_confirmed_m3: float = 0.015
     voxel_close_iterations: int = 1
     voxel_open_iterations: int = 0
     connectivity: int = 26
@@ -210,6 +243,10 @@ class PreprocessConfig:
     min_person_top_m: float = 1.0
     max_person_top_m: float = 2.35
     min_person_volume_m3: float = 0.015
+    max_person_volume_m3: float = 0.35
+    max_person_bottom_m: float = 1.2
+    grid_side_margin_m: float = 0.3
+    merge_distance_m: float = 0.4
     upper_body_m: float = 0.9
     # regions of interest
     roi_margin: float = 0.15
@@ -258,6 +295,14 @@ class PreprocessConfig:
         need(self.mog2_var_threshold > 0, "mog2_var_threshold", "> 0")
         need(0 < self.mog2_shadow_threshold < 1, "mog2_shadow_threshold", "in (0, 1)")
         need(1 <= self.mog2_n_mixtures <= 8, "mog2_n_mixtures", "in 1..8")
+        need(
+            self.shadow_texture_window_px == 0
+            or (self.shadow_texture_window_px >= 3 and self.shadow_texture_window_px % 2 == 1),
+            "shadow_texture_window_px",
+            "0 or an odd number >= 3",
+        )
+        need(-1 <= self.shadow_min_correlation <= 1, "shadow_min_correlation", "in [-1, 1]")
+        need(self.shadow_min_texture >= 0, "shadow_min_texture", ">= 0")
         need(0 < self.mog2_background_ratio <= 1, "mog2_background_ratio", "in (0, 1]")
         need(self.mog2_var_init > 0, "mog2_var_init", "> 0")
         need(self.mog2_var_min > 0, "mog2_var_min", "> 0")
@@ -309,6 +354,7 @@ class PreprocessConfig:
         need(self.voxel_max_misses >= 0, "voxel_max_misses", ">= 0")
         need(self.max_excluded_cameras >= 0, "max_excluded_cameras", ">= 0")
         need(0 <= self.camera_agreement_min <= 1, "camera_agreement_min", "in [0, 1]")
+        need(self.camera_keep_confirmed_m3 >= 0, "camera_keep_confirmed_m3", ">= 0")
         need(self.voxel_close_iterations >= 0, "voxel_close_iterations", ">= 0")
         need(self.voxel_open_iterations >= 0, "voxel_open_iterations", ">= 0")
         need(self.connectivity in (6, 26), "connectivity", "6 or 26")
@@ -325,6 +371,10 @@ class PreprocessConfig:
         need(self.min_person_height_m >= 0, "min_person_height_m", ">= 0")
         need(self.max_person_top_m > self.min_person_top_m, "max_person_top_m", "> min_person_top_m")
         need(self.min_person_volume_m3 >= 0, "min_person_volume_m3", ">= 0")
+        need(self.max_person_volume_m3 > self.min_person_volume_m3, "max_person_volume_m3", "> min_person_volume_m3")
+        need(self.max_person_bottom_m >= 0, "max_person_bottom_m", ">= 0")
+        need(self.merge_distance_m >= 0, "merge_distance_m", ">= 0")
+        need(self.grid_side_margin_m >= 0, "grid_side_margin_m", ">= 0")
         need(self.upper_body_m > 0, "upper_body_m", "> 0")
         need(self.roi_margin >= 0, "roi_margin", ">= 0")
         need(self.scale_mode in SCALE_MODES, "scale_mode", f"one of {', '.join(SCALE_MODES)}")
@@ -342,6 +392,18 @@ class PreprocessConfig:
     def min_person_voxels(self) -> int:
         """The voxel count of ``min_person_volume_m3`` at ``voxel_size_m``."""
         return max(1, math.ceil(self.min_person_volume_m3 / self.voxel_size_m**3 - 1e-9))
+
+    @property
+    def max_person_voxels(self) -> int:
+        """The voxel count of ``max_person_volume_m3`` at ``voxel_size_m``."""
+        return max(1, math.floor(self.max_person_volume_m3 / self.voxel_size_m**3 + 1e-9))
+
+    @property
+    def camera_keep_voxels(self) -> int:
+        """The voxel count of ``camera_keep_confirmed_m3`` at ``voxel_size_m`` (0: no such test)."""
+        if self.camera_keep_confirmed_m3 <= 0:
+            return 0
+        return max(1, math.ceil(self.camera_keep_confirmed_m3 / self.voxel_size_m**3 - 1e-9))
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary of every parameter (tuples become lists)."""

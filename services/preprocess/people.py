@@ -32,6 +32,18 @@
    enough (``min_person_volume_m3``). Smaller pieces standing under a person (legs cut off by a
    gap in the masks) join it, and so do the voxels below ``body_min_z_m`` within
    ``foot_margin_m`` of its footprint (its legs and feet), for its bounding box and improved masks.
+8. Shape priors on the whole person (body, pieces and feet): its lowest voxel is at most
+   ``max_person_bottom_m`` high (a person's visual hull reaches the hips at least, even where the
+   legs are lost in a floor of their colour; phantoms where the cones of clutter outside the grid
+   cross float above the floor), it holds at most ``max_person_volume_m3`` (a standing person's
+   hull from a few views is about 0.1 m^3; clutter seen by all cameras and big phantoms are
+   more), and it does not both touch a side of the grid and have its position within
+   ``grid_side_margin_m`` of that side (the grid is the area every camera sees plus a margin;
+   something cut by its side there stands mostly outside it, a background person or a wall, and
+   its cut-off hull says nothing of where it is; a person at the edge of the common area whose
+   hull, fattened where fewer cameras see the legs, reaches the side keeps its torso farther in).
+9. Detections whose positions are closer than ``merge_distance_m`` in the floor plane are one
+   person in pieces: they are joined, keeping the biggest body's position.
 
 Position: the per-axis median of the person's voxels within ``upper_body_m`` below its highest
 voxel (the upper body). The median keeps the arms from pulling it sideways; for the 13-DOF model
@@ -508,6 +520,54 @@ def _attach_below(
     return [np.concatenate(merged[i]) for i in sorted(merged) if owner[i] == i]
 
 
+def _plausible(body: NDArray[np.intp], ijk: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig) -> bool:
+    """The shape priors of a person (its body and all its voxels ``ijk``): module docstring, step 8."""
+    vs = grid.voxel_size
+    z_bottom = grid.origin[2] + vs * ijk[:, 2].min()
+    if z_bottom > config.max_person_bottom_m + 1e-9:
+        return False
+    if len(ijk) > config.max_person_voxels:
+        return False
+    if config.grid_side_margin_m > 0:
+        pos = (_describe(ijk, body, grid, config).position[:2] - grid.origin[:2]) / vs
+        lo, hi = ijk[:, :2].min(axis=0), ijk[:, :2].max(axis=0)
+        n = np.asarray(grid.shape[:2])
+        margin = config.grid_side_margin_m / vs
+        near_lo = (lo <= 0) & (pos < margin)
+        near_hi = (hi >= n - 1) & (n - pos < margin)
+        if near_lo.any() or near_hi.any():
+            return False
+    return True
+
+
+def _merge_close(
+    bodies: list[NDArray[np.intp]], persons: list[NDArray[np.intp]], grid: VoxelGrid, config: PreprocessConfig
+) -> list[tuple[NDArray[np.intp], NDArray[np.intp]]]:
+    """Join detections closer than ``merge_distance_m`` in the floor plane into the biggest of them.
+
+    Two people cannot stand that close (and would have merged in the carving anyway); such pairs are
+    one person in pieces, a raised hand cut off by a gap in the masks, say. The biggest body keeps
+    its position (the pieces would pull it up or sideways); the voxels of all are the person's.
+
+    Returns
+    -------
+    list of (body, voxels)
+    """
+    if config.merge_distance_m <= 0 or len(bodies) < 2:
+        return list(zip(bodies, persons, strict=True))
+    order = sorted(range(len(bodies)), key=lambda b: (-len(bodies[b]), b))
+    centres = [_describe(persons[b], bodies[b], grid, config).position[:2] for b in range(len(bodies))]
+    kept: list[int] = []
+    extra: dict[int, list[NDArray[np.intp]]] = {}
+    for b in order:
+        near = [a for a in kept if np.hypot(*(centres[a] - centres[b])) < config.merge_distance_m]
+        if near:
+            extra.setdefault(near[0], []).append(persons[b])
+        else:
+            kept.append(b)
+    return [(bodies[a], np.concatenate([persons[a], *extra.get(a, [])])) for a in sorted(kept)]
+
+
 def find_people(
     occupied: NDArray[np.bool_] | NDArray[np.integer],
     grid: VoxelGrid,
@@ -632,8 +692,9 @@ def find_people(
         for b in range(len(bodies)):
             feet[b] = lower[has & (owner == b)]
     persons = [np.concatenate([body, feet[b]]) for b, body in enumerate(bodies)]
+    keep = [b for b in range(len(bodies)) if _plausible(bodies[b], persons[b], grid, config)]
     found = []
-    for body, ijk in zip(bodies, persons, strict=True):
+    for body, ijk in _merge_close([bodies[b] for b in keep], [persons[b] for b in keep], grid, config):
         det = _describe(ijk, body, grid, config)
         found.append((det, ijk))
     found.sort(key=lambda t: (float(t[0].position[0]), float(t[0].position[1])))

@@ -38,6 +38,18 @@ def test_bench_preprocess_prints_and_writes_the_figures(data, tmp_path, capsys):
     assert a["mask_iou_improved"] > 0.8 and a["mask_iou_raw"] > 0.8
     assert a["ms_per_triplet"] > 0 and a["cpu_ms_per_triplet"] > 0
     assert b["true_people"] == 10 and b["detection_rate"] >= 0.9 and b["false_positives"] <= 1
+    pooled = doc["all"]
+    assert pooled["sequence"] == "all (2)" and pooled["frames"] == 10 and pooled["true_people"] == 15
+    matched = round(a["detection_rate"] * 5) + round(b["detection_rate"] * 10)
+    assert pooled["detection_rate"] == pytest.approx(matched / 15)
+    assert pooled["false_positives"] == a["false_positives"] + b["false_positives"]
+    assert pooled["ms_per_triplet"] == pytest.approx((a["ms_per_triplet"] + b["ms_per_triplet"]) / 2)
+    root = (
+        a["root_error_cm"]["mean"] * round(a["detection_rate"] * 5)
+        + b["root_error_cm"]["mean"] * round(b["detection_rate"] * 10)
+    ) / matched
+    assert pooled["root_error_cm"]["mean"] == pytest.approx(root)
+    assert any(line.startswith("all (2)") for line in printed.splitlines())
 
 
 def test_bench_preprocess_runs_on_a_single_sequence_and_its_frames_option(data, capsys):

@@ -10,6 +10,7 @@ from services.preprocess.background import (
     illumination_gain,
     median_image,
     to_processing,
+    untextured_shadows,
 )
 
 SHAPE = (120, 160)
@@ -127,3 +128,66 @@ def test_selective_update_keeps_a_person_standing_still(rng):
         masks = _run(model, frames, protect_box=box)
         covered = masks[-1][40:90, 60:80].mean()
         assert (covered > expect) if selective else (covered < expect), covered
+
+
+def _asphalt(rng, shape=SHAPE):
+    """A grey, textured floor (blurred noise around grey 120), as uint8 BGR."""
+    import cv2
+
+    noise = cv2.GaussianBlur(rng.normal(0, 40, shape).astype(np.float32), (0, 0), 1.0)
+    grey = np.clip(120 + noise, 0, 255)
+    return np.repeat(grey[:, :, None], 3, axis=2).astype(np.uint8)
+
+
+def _ncc_at(a, b, r, c, w):
+    """Brute-force reference: the correlation of two grey images over the w x w box at (r, c)."""
+    h = w // 2
+    x = a[r - h : r + h + 1, c - h : c + h + 1].astype(float).ravel()
+    y = b[r - h : r + h + 1, c - h : c + h + 1].astype(float).ravel()
+    cov = float(np.mean((x - x.mean()) * (y - y.mean())))
+    return cov / (float(x.std() * y.std()) + 1.0)
+
+
+def test_untextured_shadows_are_objects_of_the_background_colour_not_cast_shadows(rng):
+    bg = _asphalt(rng)
+    img = bg.copy()
+    img[20:60, 20:60] = (0.6 * bg[20:60, 20:60]).astype(np.uint8)  # a cast shadow keeps the texture
+    img[60:100, 100:140] = 80  # a plain grey coat, darker than the floor
+    smooth = bg.copy()
+    smooth[:, :80] = 120  # a smooth floor cannot tell
+    shadow = np.zeros(SHAPE, bool)
+    shadow[20:60, 20:60] = shadow[60:100, 100:140] = True
+    out = untextured_shadows(img, bg, shadow, 7, 0.5, 4.0)
+    assert not out[23:57, 23:57].any()
+    assert out[63:97, 103:137].mean() > 0.99  # all but where the floor happens to be smooth
+    assert not out[~shadow].any()
+    img2 = img.copy()
+    img2[20:60, 20:60] = 80
+    out2 = untextured_shadows(img2, smooth, shadow, 7, 0.5, 4.0)
+    assert not out2[23:57, 23:57].any() and out2[63:97, 103:137].mean() > 0.99
+    # the box filters give the brute-force correlation where the decision is made
+    import cv2
+
+    a = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    b = cv2.cvtColor(bg, cv2.COLOR_BGR2GRAY)
+    assert _ncc_at(a, b, 40, 40, 7) > 0.9
+    for r, c in [(30, 30), (45, 50), (80, 120)]:
+        assert out[r, c] == (shadow[r, c] and _ncc_at(a, b, r, c, 7) < 0.5)
+
+
+def test_the_texture_test_finds_a_grey_coat_that_mog2_calls_shadow(rng):
+    floor = [_asphalt(rng)]
+    frame = floor[0].copy()
+    frame[30:90, 60:100] = (0.75 * np.median(floor[0])).astype(np.uint8)  # grey coat, 25 % darker than the floor
+    frame[10:30, 10:50] = (0.7 * floor[0][10:30, 10:50]).astype(np.uint8)  # its cast shadow
+    found = {}
+    for window in (0, 7):
+        model = CameraBackground(PreprocessConfig(shadow_texture_window_px=window, open_px=0, close_px=0), SHAPE)
+        model.seed(floor)
+        found[window] = model.foreground(model.prepare(frame))
+    coat = (slice(33, 87), slice(63, 97))
+    assert found[0][coat].mean() < 0.5  # MOG2 alone: mostly shadow
+    assert found[7][coat].mean() > 0.9
+    # the cast shadow stays background (as much as MOG2 alone calls it so)
+    inner = (slice(14, 26), slice(14, 46))
+    assert found[7][inner].mean() <= found[0][inner].mean() + 0.02

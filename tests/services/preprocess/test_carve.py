@@ -100,6 +100,21 @@ def test_select_cameras_leaves_out_the_least_agreeing_up_to_the_limit():
     assert used3 == 0b1100
 
 
+def test_a_camera_that_confirms_a_person_is_kept_despite_low_agreement():
+    # the other two carve 100000 voxels (phantoms where their clutter crosses); camera 0 confirms 5000
+    # of them (a person), camera 1 only 50 (blind)
+    support, agree = np.array([100000, 100000, 100000]), np.array([5000, 50, 90000])
+    cfg = PreprocessConfig(max_excluded_cameras=2)
+    assert cfg.camera_keep_voxels == int(np.ceil(0.015 / 0.03**3))
+    used, agreement = select_cameras(support, agree, 0b111, cfg)
+    assert used == 0b101
+    np.testing.assert_allclose(agreement, [0.05, 0.0005, 0.9])
+    used0, _ = select_cameras(
+        support, agree, 0b111, PreprocessConfig(max_excluded_cameras=2, camera_keep_confirmed_m3=0)
+    )
+    assert used0 == 0b100
+
+
 def test_wrong_masks_are_refused(lookup, silhouettes):
     with pytest.raises(ValueError, match="need one mask per camera"):
         carve(lookup, silhouettes[:2], PreprocessConfig())

@@ -42,6 +42,11 @@ def test_integers_given_for_floats_are_stored_as_floats():
         ({"learning_rate": float("nan")}, "learning_rate must be a finite number"),
         ({"coverage_min_views": 0}, "coverage_min_views must be None or an integer >= 1"),
         ({"torso_slab_m": (0.6, 0.3)}, "torso_slab_m must be"),
+        ({"shadow_texture_window_px": 4}, "shadow_texture_window_px must be 0 or an odd number >= 3"),
+        ({"shadow_min_correlation": 1.5}, r"shadow_min_correlation must be in \[-1, 1\]"),
+        ({"max_person_volume_m3": 0.01}, "max_person_volume_m3 must be > min_person_volume_m3"),
+        ({"camera_keep_confirmed_m3": -1.0}, "camera_keep_confirmed_m3 must be >= 0"),
+        ({"grid_side_margin_m": -0.1}, "grid_side_margin_m must be >= 0"),
     ],
 )
 def test_invalid_values_are_refused_naming_the_parameter(kwargs, message):

@@ -112,3 +112,40 @@ def test_find_people_accepts_flat_masks_and_index_lists():
     assert len(a) == len(b) == 1
     np.testing.assert_array_equal(a[0].voxels, b[0].voxels)
     assert find_people(np.zeros(0, dtype=np.int64), GRID, PreprocessConfig()) == []
+
+
+def test_floating_huge_and_cut_off_components_are_no_people():
+    occ = np.zeros(GRID.shape, dtype=bool)
+    _person(occ, 0.0, 0.0)
+    # a phantom where the cones of clutter outside the grid cross: person-sized, but 1.3 m above the floor
+    _box(occ, [1.0, -1.0, 1.3], [1.3, -0.7, 2.1])
+    # a big block of clutter standing on the floor, 1 x 0.6 x 1.8 m
+    _box(occ, [-1.6, 0.8, 0.0], [-0.6, 1.4, 1.8])
+    # a person-shaped object cut off by the grid's side (x = -2 m)
+    _box(occ, [-2.0, -1.2, 0.0], [-1.9, -0.9, 1.7])
+    people = find_people(occ, GRID, PreprocessConfig())
+    assert len(people) == 1
+    np.testing.assert_allclose(people[0].detection.position[:2], [0.0, 0.0], atol=0.03)
+    loose = PreprocessConfig(max_person_bottom_m=2.0, max_person_volume_m3=2.0, grid_side_margin_m=0.0)
+    assert len(find_people(occ, GRID, loose)) == 4
+
+
+def test_a_person_reaching_the_grid_side_with_the_torso_inside_is_kept():
+    occ = np.zeros(GRID.shape, dtype=bool)
+    _person(occ, 1.55, 0.0, arm=(0.45, 0.0, 1.35))  # the hand touches the side at x = 2 m
+    people = find_people(occ, GRID, PreprocessConfig())
+    assert len(people) == 1 and people[0].detection.upper[0] == pytest.approx(2.0, abs=0.031)
+
+
+def test_pieces_of_one_person_closer_than_the_merge_distance_are_joined():
+    occ = np.zeros(GRID.shape, dtype=bool)
+    _person(occ, 0.0, 0.0)
+    # an arm raised above the head, cut off from the body by a gap in the masks, 0.38 m to the side
+    _box(occ, [0.3, -0.05, 0.9], [0.45, 0.1, 2.0])
+    people = find_people(occ, GRID, PreprocessConfig())
+    assert len(people) == 1
+    p = people[0]
+    np.testing.assert_allclose(p.detection.position[:2], [0.0, 0.0], atol=0.03)
+    assert p.detection.upper[0] == pytest.approx(0.45, abs=0.031)
+    assert p.detection.n_voxels == len(p.voxels) == int(occ.sum())
+    assert len(find_people(occ, GRID, PreprocessConfig(merge_distance_m=0.0))) == 2
