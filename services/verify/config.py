@@ -31,8 +31,8 @@ class VerifyConfig:
     expand_margin : float or None
         A cluster is expanded when its prototype's log-likelihood is at least the best prototype's
         minus this many nats. None: the threshold is off (every cluster is expanded; exactly the
-        result without clustering). The default, 0 (expand only the best prototype's cluster), is
-        what cross-validation on the training sequences chose for the packaged fit
+        result without clustering). The default, 1, is what cross-validation on the training
+        sequences chose for the packaged fit
         (``posetrellis fit likelihoods --library``; see its ``provenance``).
     keep : int
         Verified hypotheses per person and frame passed on (best first).
@@ -51,7 +51,7 @@ class VerifyConfig:
     mesh: tuple[int, int] = (8, 12)
     cluster: bool = True
     cluster_radius_m: float = 0.08
-    expand_margin: float | None = 0.0
+    expand_margin: float | None = 1.0
     keep: int = 20
     back_weight: float = 0.5
     hip_drop_m: float = 0.3
