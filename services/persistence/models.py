@@ -144,5 +144,7 @@ class FrameResult(Base):
     smoothed_angles: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
     smoothed_joints: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
     smoothed_error_cm: Mapped[float | None] = mapped_column(Float, nullable=True)
+    log_likelihood: Mapped[float | None] = mapped_column(Float, nullable=True)
+    """The answer's verification score, ``log p(O | pi)`` (natural log; null without one)."""
     candidate_count: Mapped[int] = mapped_column(Integer, default=0)
     seconds: Mapped[float] = mapped_column(Float, default=0.0)

@@ -190,6 +190,9 @@ def finish_chunk(session: Session, job_id: int, chunk: int, seconds: float) -> b
     )
     if getattr(res, "rowcount", 0) != 1:
         return False
+    # lock the job row before counting: two chunks finishing at once on PostgreSQL (read committed)
+    # each counted before the other committed, and the later writer stored its stale count
+    session.execute(select(Job.id).where(Job.id == job_id).with_for_update())
     done = session.scalar(select(func.count()).select_from(FrameObservation).where(FrameObservation.job_id == job_id))
     session.execute(update(Job).where(Job.id == job_id).values(frames_detected=int(done or 0)))
     remaining = session.scalar(

@@ -48,6 +48,7 @@ def build_result(
                         "joints": dict(zip(JOINT_NAMES, r["smoothed_joints"], strict=True)),
                         "error_cm": r.get("smoothed_error_cm"),
                     },
+                    "log_likelihood": r.get("log_likelihood"),
                     "candidates": int(r.get("candidate_count", 0)),
                 }
             )

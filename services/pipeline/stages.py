@@ -196,8 +196,11 @@ class TrajectoryStage:
         ids = self.tracker.step(roots)
         # s-det: each person's best verified hypothesis
         answers: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
+        scores: list[float | None] = []
         for p in people:
             cand = p.get("hypotheses") or {}
+            ll = cand.get("log_likelihood") or [None]
+            scores.append(ll[0] if cand.get("poses") else None)
             if cand.get("poses"):
                 answers.append(
                     (np.asarray(cand["poses"][0], dtype=np.float64), np.asarray(cand["roots"][0], dtype=np.float64))
@@ -234,6 +237,7 @@ class TrajectoryStage:
                     "smoothed_angles": None,
                     "smoothed_joints": None,
                     "smoothed_error_cm": None,
+                    "log_likelihood": scores[k],
                     "candidate_count": int((person.get("candidates") or {}).get("total", 0)),
                     "seconds": (time.perf_counter() - start) / max(len(people), 1),
                 }

@@ -58,6 +58,8 @@ def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, sc
     assert comparable(doc) == comparable(reference)
     people = [p for f in doc["frames"] for p in f["people"]]
     assert all(p["joints"] is not None and len(p["angles"]) == 13 and p["candidates"] > 0 for p in people)
+    # the answer is the best verified hypothesis, and its score comes with it
+    assert all(isinstance(p["log_likelihood"], float) for p in people)
     errors = [p["error_cm"] for p in people if p["error_cm"] is not None]
     assert errors and doc["summary"]["mean_error_cm"] == pytest.approx(sum(errors) / len(errors))
     assert doc["summary"]["mean_error_cm"] < 60.0  # the tiny library, single frames: coarse, but on the person

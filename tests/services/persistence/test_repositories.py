@@ -91,6 +91,40 @@ def test_the_last_chunk_triggers_the_trajectory_exactly_once(db_url):
         assert (job.stage, job.frames_detected) == ("trajectory", 20)
 
 
+@pytest.mark.integration
+def test_two_chunks_finishing_at_once_count_every_frame():
+    """On PostgreSQL (read committed) the second finisher must count the first one's frames."""
+    import threading
+    import time
+
+    def observations(lo, hi):
+        return [{"frame_index": i, "payload": {}, "candidate_count": 0, "seconds": 0.0} for i in range(lo, hi)]
+
+    with fresh_pg_database() as url:
+        upgrade_database(url)
+        with transaction(url) as s:
+            job_id = make_job(s).id
+        results: dict[str, bool] = {}
+
+        def second() -> None:
+            with transaction(url) as s:
+                repo.upsert_observations(s, job_id, observations(10, 20))
+                results["second"] = repo.finish_chunk(s, job_id, 1, 1.0)
+
+        with transaction(url) as s:
+            repo.upsert_observations(s, job_id, observations(0, 10))
+            results["first"] = repo.finish_chunk(s, job_id, 0, 1.0)
+            other = threading.Thread(target=second)
+            other.start()
+            time.sleep(1.0)  # let the other transaction reach the job row while this one holds it
+        other.join(timeout=30)
+        assert not other.is_alive()
+        with transaction(url) as s:
+            job = s.get(Job, job_id)
+            assert (job.stage, job.frames_detected) == ("trajectory", 20)
+        assert sorted(results.values()) == [False, True]
+
+
 def test_failing_a_job_keeps_the_reason_and_finished_jobs_stay_finished(db_url):
     with transaction(db_url) as s:
         a, b = make_job(s), make_job(s)
