@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import os
 
-# one pool process per core, each single-threaded: threaded BLAS and OpenCV inside every process
-# oversubscribe the cores (2 processes were slower than 1 on this 2-core machine before this)
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+from services.threads import default_single_threaded
+
+# one pool process per core, each single-threaded (2 processes were slower than 1 on this 2-core
+# machine before this); OpenCV's threads are limited per pool process below
+default_single_threaded()
 
 from celery import Celery  # noqa: E402
 from celery.signals import worker_init, worker_process_init  # noqa: E402

@@ -8,13 +8,9 @@ from the services), which end the program with exit code 2 and one line on stder
 
 from __future__ import annotations
 
-import os
+from services.threads import default_single_threaded
 
-# Parallelism is by processes (pools, workers): a threaded BLAS inside each only oversubscribes the
-# cores, and its threads wait for a core on a busy machine (a 300,000-point 3x3 product took 100 ms
-# instead of 3 ms here). Set before numpy is first imported; an explicit setting wins.
-for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+default_single_threaded()  # before numpy is first imported; an explicit setting wins
 
 import argparse  # noqa: E402
 import sys  # noqa: E402

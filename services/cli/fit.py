@@ -111,7 +111,7 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
     from services.io.sequence import load_sequence
     from services.pipeline.config import PipelineConfig
     from services.pipeline.fitting import Collected, collect
-    from services.verify import GROUPS, Distances, Gamma, Likelihoods, score
+    from services.verify import GROUPS, Gamma, Likelihoods
     from services.verify.fit import ClusterRecord, cross_validate_margin, fit_likelihoods
 
     if args.stride < 1 or args.texture_lag < 1 or (args.frames is not None and args.frames < 1):
@@ -150,11 +150,16 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
     fitted = fit_likelihoods(out.samples, provenance)
     margin = None
     if library is not None:
-        records = []
-        for c in out.candidates:
-            d = Distances(c.views, np.full((*c.views.shape, 3), np.nan))
-            ll, _ = score(d, fitted)
-            records.append(ClusterRecord(c.group, ll, c.error_cm, c.labels, c.leaders))
+        records = [
+            ClusterRecord(
+                c.group,
+                fitted.shape_log_likelihood(np.nansum(c.views, axis=1), np.isfinite(c.views).sum(axis=1)),
+                c.error_cm,
+                c.labels,
+                c.leaders,
+            )
+            for c in out.candidates
+        ]
         cv = cross_validate_margin(records, tolerance_cm=args.tolerance_cm)
         margin = cv["margin"]
         provenance["library"] = {"path": str(Path(args.library).resolve()), "content_hash": library.content_hash}

@@ -73,6 +73,7 @@ from services.hypotheses.library import (
 from services.hypotheses.raster import SilhouetteRenderer, contour_points
 from services.hypotheses.tree import auto_branching, build_tree
 from services.io.files import FormatError, atomic_write_bytes, read_json, write_json
+from services.threads import THREAD_VARIABLES
 
 IntArray = NDArray[np.int64]
 
@@ -778,9 +779,8 @@ def _run_merge(params_dict: dict[str, Any], folder: str, index: int) -> int:
 @contextlib.contextmanager
 def _single_threaded_children() -> Any:
     """Spawned workers start with one BLAS / OpenMP thread each (the pool is the parallelism)."""
-    names = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")
-    saved = {k: os.environ.get(k) for k in names}
-    os.environ.update({k: "1" for k in names})
+    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    os.environ.update({k: "1" for k in THREAD_VARIABLES})
     try:
         yield
     finally:

@@ -367,86 +367,6 @@ def symmetric_reference(
 
 
 @numba.njit(cache=True, nogil=True)
-def leader_clusters(
-    order: IntArray,
-    knn: IntArray,
-    dts: NDArray[np.uint8],
-    ptr: IntArray,
-    pts: NDArray[np.int16],
-    cx: int,
-    cy: int,
-    tau: float,
-) -> IntArray:
-    """Greedy leader clustering under the symmetric chamfer distance.
-
-    Items are visited in ``order``; an item not yet claimed becomes a leader and claims every
-    unclaimed item among its candidate neighbours ``knn[i]`` within ``tau`` pixels of it.
-
-    Parameters
-    ----------
-    order : (N,) int array
-        A permutation of the items.
-    knn : (N, k) int array
-        Candidate neighbours of each item (``-1`` for none); the item itself may be among them.
-    dts : (N, H, W) uint8
-        Quantised distance images of the items (:func:`quantised_dts`), in item order.
-
-    Returns
-    -------
-    (N,) int64 array
-        The leader of each item (leaders lead themselves).
-    """
-    n = order.shape[0]
-    leader = np.full(n, -1, dtype=np.int64)
-    for oi in range(n):
-        i = order[oi]
-        if leader[i] >= 0:
-            continue
-        leader[i] = i
-        for kk in range(knn.shape[1]):
-            j = knn[i, kk]
-            if j < 0 or leader[j] >= 0:
-                continue
-            if symmetric_q(dts, ptr, pts, i, j, i, j, cx, cy) <= tau:
-                leader[j] = i
-    return leader
-
-
-def leader_clusters_reference(
-    order: IntArray,
-    knn: IntArray,
-    dts: NDArray[np.uint8],
-    ptr: IntArray,
-    pts: NDArray[np.int16],
-    cx: int,
-    cy: int,
-    tau: float,
-) -> IntArray:
-    """:func:`leader_clusters` in plain Python (for tests)."""
-
-    def directed(dtq: NDArray[np.uint8], src: int) -> float:
-        p = pts[ptr[src] : ptr[src + 1]].astype(np.int64)
-        u, v = p[:, 0] + cx, p[:, 1] + cy
-        h, w = dtq.shape
-        ok = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-        d = np.full(len(p), 255.0)
-        d[ok] = dtq[v[ok], u[ok]]
-        return float(d.sum() / max(len(p), 1) / DT_QUANT)
-
-    leader = np.full(len(order), -1, dtype=np.int64)
-    for i in order:
-        if leader[i] >= 0:
-            continue
-        leader[i] = i
-        for j in knn[i]:
-            if j < 0 or leader[j] >= 0:
-                continue
-            if max(directed(dts[j], i), directed(dts[i], j)) <= tau:
-                leader[j] = i
-    return leader
-
-
-@numba.njit(cache=True, nogil=True)
 def leader_clusters_bounded(
     order: IntArray,
     knn: IntArray,
@@ -459,14 +379,29 @@ def leader_clusters_bounded(
     radius: NDArray[np.float64],
     max_radius: float,
 ) -> tuple[IntArray, NDArray[np.float64]]:
-    """:func:`leader_clusters` of items that already stand for groups, with a bound on the chain of hops.
+    """Greedy leader clustering under the symmetric chamfer distance, with a bound on the chain of hops.
+
+    Items are visited in ``order``; an unclaimed item leads, and claims those of its ``knn``
+    neighbours that are still unclaimed and within the bounds below.
 
     Item ``i`` stands for members at most ``radius[i]`` pixels of hops away (0 for a single
     silhouette). An unclaimed neighbour ``j`` joins a leader ``i`` when ``d(i, j) <= tau`` and
     ``d(i, j) + radius[j] <= max_radius``; the leader's radius becomes the largest such sum (or
     its own). The chamfer distance is no metric, so the radius bounds the sum of the hops from a
-    member to its leader, not their distance. With every ``radius <= tau`` and
-    ``max_radius = 2 tau`` this equals :func:`leader_clusters`.
+    member to its leader, not their distance. Single silhouettes (``radius`` 0) with
+    ``max_radius >= tau`` give plain leader clustering: ``d(i, j) <= tau`` alone decides.
+
+    Parameters
+    ----------
+    order : (N,) int array
+        A permutation of the items.
+    knn : (N, k) int array
+        Candidate neighbours of each item (``-1`` for none); the item itself may be among them.
+    dts : (N, H, W) uint8
+        Quantised distance images of the items (:func:`quantised_dts`), in item order.
+    tau : float, pixels
+    radius : (N,) float array, pixels
+    max_radius : float, pixels
 
     Returns
     -------

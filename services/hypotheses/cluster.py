@@ -1,6 +1,6 @@
 """Clustering of silhouette templates: exemplars (leader clustering) and the template tree's levels.
 
-The chamfer distance itself decides membership (:func:`services.hypotheses.chamfer.leader_clusters`);
+The chamfer distance itself decides membership (:func:`services.hypotheses.chamfer.leader_clusters_bounded`);
 a cheap descriptor only proposes candidates: the capped distance image of a template, averaged
 over ``block`` x ``block`` pixel blocks and reduced by PCA. Templates with a small chamfer
 distance have similar distance images, so their descriptors are near; a pair the descriptor

@@ -20,7 +20,7 @@ Edge pixels are mapped point by point (no image resampling), then distance-trans
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -179,17 +179,7 @@ def make_canvas(
         ok = (xy[:, 0] >= 0) & (xy[:, 0] < width) & (xy[:, 1] >= 0) & (xy[:, 1] < height)
         img[xy[ok, 1], xy[ok, 0]] = True
         n_edges = int(ok.sum())
-    return Canvas(
-        dt=distance_transform(img),
-        A=A,
-        u0=u0,
-        centre=centre,
-        radius=radius,
-        elevation_set=eset.index,
-        azimuth=az,
-        elevation=el,
-        n_edges=n_edges,
-    )
+    return replace(canvas, dt=distance_transform(img), n_edges=n_edges)
 
 
 def match_canvas(

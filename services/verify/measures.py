@@ -307,10 +307,9 @@ class Measurer:
         tex = np.full((N, C), np.nan)
         if N == 0 or C == 0:
             return Distances(views, parts, None if texture is None else tex)
-        V = posed_vertices(self.mesh, P, X, self.body)
+        flat = posed_vertices(self.mesh, P, X, self.body).reshape(-1, 3)
         for c, ob in enumerate(observations):
             u0, v0, w, h = ob.window
-            flat = V.reshape(-1, 3)
             uv = (ob.camera.project(flat) - [u0, v0]).reshape(N, -1, 2)
             z = ob.camera.depth(flat).reshape(N, -1)
             points = ob.contour if ob.contour is not None else np.zeros((0, 2), dtype=np.int64)

@@ -5,10 +5,8 @@ from scipy import ndimage
 from services.hypotheses.chamfer import (
     best_in_window,
     distance_transform,
-    leader_clusters,
     leader_clusters_bounded,
     leader_clusters_bounded_reference,
-    leader_clusters_reference,
     pairwise_q,
     quantised_dts,
     quantised_dts_reference,
@@ -78,8 +76,10 @@ def test_symmetric_distance_and_leader_clustering_agree_with_references(rng):
         assert D[i, j] == pytest.approx(symmetric_reference(ptr, pts, i, j, 15, 15, 31, 31, 8.0), abs=1 / 16)
     knn = np.argsort(D, axis=1)[:, :6]
     tau = float(np.quantile(D[D > 0], 0.2))
-    got = leader_clusters(ids, knn, dts, ptr, pts, 15, 15, tau)
-    assert np.array_equal(got, leader_clusters_reference(ids, knn, dts, ptr, pts, 15, 15, tau))
+    zero = np.zeros(30)
+    got, _ = leader_clusters_bounded(ids, knn, dts, ptr, pts, 15, 15, tau, zero, 2 * tau)
+    ref, _ = leader_clusters_bounded_reference(ids, knn, dts, ptr, pts, 15, 15, tau, zero, 2 * tau)
+    assert np.array_equal(got, ref)
     leaders = np.unique(got)
     assert 1 < len(leaders) < 30
     assert all(D[i, got[i]] <= tau for i in ids)
@@ -92,10 +92,10 @@ def test_bounded_leader_clustering_agrees_with_its_reference_and_with_plain_clus
     D = pairwise_q(dts, ptr, pts, ids, 15, 15)
     knn = np.argsort(D, axis=1)[:, :6]
     tau = float(np.quantile(D[D > 0], 0.2))
-    # items with no members yet (radius 0) and the flat merge's bound: the plain clustering
-    plain = leader_clusters(ids, knn, dts, ptr, pts, 15, 15, tau)
+    # items with no members yet (radius 0) and the flat merge's bound: plain clustering, tau alone decides
     got, r = leader_clusters_bounded(ids, knn, dts, ptr, pts, 15, 15, tau, np.zeros(30), 2 * tau)
-    assert np.array_equal(got, plain)
+    plain = got
+    assert all(D[i, got[i]] <= tau for i in ids)
     assert np.allclose(r, [max([D[i, j] for j in ids if got[j] == i and j != i], default=0.0) for i in ids])
     # items standing for groups: the bound keeps the sum of hops below max_radius, so fewer merge
     radius = rng.uniform(0, tau, 30)
