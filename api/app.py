@@ -16,11 +16,14 @@ from pydantic import BaseModel, Field
 from sqlalchemy.orm import Session
 
 from services.io.files import FormatError
-from services.jobs import service
+from services.jobs import submit
+from services.jobs.configure import resolve_config
 from services.jobs.queue import client
+from services.jobs.status import JobNotDone, describe_job, job_result, job_status
 from services.persistence import repositories as repo
-from services.persistence.db import session_factory, transaction
+from services.persistence.db import session_factory
 from services.persistence.models import SequenceRecord, User
+from services.persistence.storage import store_sequence
 from services.pipeline.config import CONFIG_NAMES, PipelineConfig
 from services.settings import Settings, get_settings
 
@@ -30,7 +33,7 @@ MAX_UPLOAD_BYTES = 8 * 1024**3
 class JobRequest(BaseModel):
     sequence_id: int
     config: str = Field(description=f"one of {', '.join(CONFIG_NAMES)}")
-    chunk_size: int = 25
+    chunk_size: int | None = Field(default=None, description="frames per per-frame task (default 25)")
     seed: int = 0
 
 
@@ -38,7 +41,7 @@ class SubmissionRequest(BaseModel):
     name: str = Field(min_length=1, max_length=200)
     sequence_ids: list[int] = Field(min_length=1)
     configs: list[str] = Field(min_length=1)
-    chunk_size: int = 25
+    chunk_size: int | None = Field(default=None, description="frames per per-frame task (default 25)")
     seed: int = 0
 
 
@@ -96,7 +99,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @app.post("/sequences", status_code=201)
     def upload_sequence(
-        user: UserDep, file: Annotated[UploadFile, File(description=".zip or .tar.gz of a sequence")]
+        session: SessionDep,
+        user: UserDep,
+        file: Annotated[UploadFile, File(description=".zip or .tar.gz of a sequence")],
     ) -> dict[str, Any]:
         name = Path(file.filename or "upload").name
         if not name.lower().endswith((".zip", ".tar.gz", ".tgz")):
@@ -111,75 +116,70 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     if copied > MAX_UPLOAD_BYTES:
                         raise HTTPException(413, f"upload larger than {MAX_UPLOAD_BYTES} bytes")
                     out.write(block)
-            sequence_id = service.store(cfg, target, user.id)
+            stored = store_sequence(target, cfg.sequences_dir)
         finally:
             shutil.rmtree(tmpdir, ignore_errors=True)
-        with transaction(cfg.database_url) as s:
-            rec = s.get(SequenceRecord, sequence_id)
-            assert rec is not None
-            return _sequence_doc(rec)
+        return _sequence_doc(submit.record_sequence(session, stored, user.id))
 
     @app.get("/sequences")
     def list_sequences(session: SessionDep, user: UserDep) -> list[dict[str, Any]]:
         return [_sequence_doc(r) for r in repo.list_sequences(session)]
 
-    def _config(name: str, chunk_size: int, seed: int) -> PipelineConfig:
+    def _config(name: str, chunk_size: int | None, seed: int) -> PipelineConfig:
         try:
-            config = PipelineConfig(name=name, chunk_size=chunk_size, seed=seed)
-            config.check_available()
+            return resolve_config(name, seed=seed, chunk_size=chunk_size)
         except ValueError as exc:
             raise HTTPException(422, str(exc)) from None
-        return config
 
-    def _create(sequence_id: int, config: PipelineConfig, user: User, submission_id: int | None = None) -> int:
+    def _create(
+        session: Session, sequence_id: int, config: PipelineConfig, user: User, submission_id: int | None = None
+    ) -> int:
         try:
-            job_id = service.create_job(cfg, sequence_id, config, user_id=user.id, submission_id=submission_id)
+            job = submit.create_job(session, sequence_id, config, user_id=user.id, submission_id=submission_id)
         except LookupError as exc:
             raise HTTPException(404, f"{exc}; upload it with POST /sequences") from None
-        service.enqueue(cfg, queue, job_id)
-        return job_id
+        submit.enqueue(session, queue, job.id)
+        return int(job.id)
 
     @app.post("/jobs", status_code=201)
-    def create_job(req: JobRequest, user: UserDep) -> dict[str, Any]:
-        job_id = _create(req.sequence_id, _config(req.config, req.chunk_size, req.seed), user)
-        return service.job_status(cfg, job_id)
+    def create_job(req: JobRequest, session: SessionDep, user: UserDep) -> dict[str, Any]:
+        job_id = _create(session, req.sequence_id, _config(req.config, req.chunk_size, req.seed), user)
+        return job_status(session, job_id)
 
     @app.get("/jobs")
     def list_jobs(session: SessionDep, user: UserDep, submission_id: int | None = None) -> list[dict[str, Any]]:
-        return [service.describe_job(j) for j in repo.list_jobs(session, submission_id=submission_id)]
+        return [describe_job(j) for j in repo.list_jobs(session, submission_id=submission_id)]
 
     @app.get("/jobs/{job_id}")
-    def get_job(job_id: int, user: UserDep) -> dict[str, Any]:
+    def get_job(job_id: int, session: SessionDep, user: UserDep) -> dict[str, Any]:
         try:
-            return service.job_status(cfg, job_id)
+            return job_status(session, job_id)
         except LookupError as exc:
             raise HTTPException(404, str(exc)) from None
 
     @app.get("/jobs/{job_id}/result")
-    def get_result(job_id: int, user: UserDep) -> JSONResponse:
+    def get_result(job_id: int, session: SessionDep, user: UserDep) -> JSONResponse:
         try:
-            doc = service.job_result(cfg, job_id)
+            doc = job_result(session, job_id)
         except LookupError as exc:
             raise HTTPException(404, str(exc)) from None
-        except RuntimeError as exc:
+        except JobNotDone as exc:
             raise HTTPException(409, f"{exc}; poll GET /jobs/{job_id} until its status is done") from None
         return JSONResponse(doc, headers={"Content-Disposition": f'attachment; filename="job-{job_id}.json"'})
 
     @app.post("/submissions", status_code=201)
-    def create_submission(req: SubmissionRequest, user: UserDep) -> dict[str, Any]:
+    def create_submission(req: SubmissionRequest, session: SessionDep, user: UserDep) -> dict[str, Any]:
         configs = [_config(c, req.chunk_size, req.seed) for c in req.configs]
-        with transaction(cfg.database_url) as s:
-            missing = [i for i in req.sequence_ids if s.get(SequenceRecord, i) is None]
-            if missing:
-                raise HTTPException(404, f"no sequences {missing}; upload them with POST /sequences first")
-            sub = repo.create_submission(s, req.name, [c.name for c in configs], user.id)
-            sub_id = int(sub.id)
-        jobs = [_create(seq_id, c, user, sub_id) for seq_id in req.sequence_ids for c in configs]
-        return {"id": sub_id, "name": req.name, "jobs": jobs}
+        missing = [i for i in req.sequence_ids if session.get(SequenceRecord, i) is None]
+        if missing:
+            raise HTTPException(404, f"no sequences {missing}; upload them with POST /sequences first")
+        sub = submit.create_submission(session, req.name, [c.name for c in configs], user.id)
+        jobs = [_create(session, seq_id, c, user, sub.id) for seq_id in req.sequence_ids for c in configs]
+        return {"id": int(sub.id), "name": req.name, "jobs": jobs}
 
     @app.get("/submissions/{submission_id}")
     def get_submission(submission_id: int, session: SessionDep, user: UserDep) -> dict[str, Any]:
-        jobs = [service.describe_job(j) for j in repo.list_jobs(session, limit=10000, submission_id=submission_id)]
+        jobs = [describe_job(j) for j in repo.list_jobs(session, limit=10000, submission_id=submission_id)]
         if not jobs:
             raise HTTPException(404, f"no submission {submission_id}")
         done = sum(j["status"] == "done" for j in jobs)

@@ -5,8 +5,13 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-import numpy as np
-import pytest
+from services.threads import default_single_threaded
+
+# as in the CLI and the workers: one compute thread, so that results here equal theirs bit for bit
+default_single_threaded()
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -30,3 +35,13 @@ def shared_data() -> Path:
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The tiny exemplar library, built once per test session and saved (workers load it from disk)."""
+    from services.hypotheses import build_library, preset
+
+    path = tmp_path_factory.mktemp("lib") / "tiny.ptlib"
+    build_library(preset("tiny"), path, workers=1, progress=False)
+    return path

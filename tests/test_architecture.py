@@ -8,21 +8,27 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 PURE = sorted(
-    p.relative_to(REPO).with_suffix("").as_posix().replace("/", ".")
-    for pkg in (
-        "geometry",
-        "body",
-        "render",
-        "io",
-        "calibration",
-        "preprocess",
-        "hypotheses",
-        "motion",
-        "scene",
-        "pipeline",
-        "verify",
-    )
-    for p in (REPO / "services" / pkg).rglob("*.py")
+    [
+        "services.threads",
+        "services.validation",
+        *(
+            p.relative_to(REPO).with_suffix("").as_posix().replace("/", ".")
+            for pkg in (
+                "geometry",
+                "body",
+                "render",
+                "io",
+                "calibration",
+                "preprocess",
+                "hypotheses",
+                "motion",
+                "scene",
+                "pipeline",
+                "verify",
+            )
+            for p in (REPO / "services" / pkg).rglob("*.py")
+        ),
+    ]
 )
 FORBIDDEN = (
     "sqlalchemy",

@@ -12,7 +12,7 @@ from kombu.exceptions import OperationalError as KombuOperationalError
 from redis.exceptions import ConnectionError as RedisConnectionError
 from sqlalchemy.exc import InterfaceError, OperationalError
 
-from services.jobs import library, runners, service
+from services.jobs import library, recovery, runners, submit
 from services.jobs.queue import (
     DETECT_TASK,
     LIBRARY_GROUP_TASK,
@@ -21,7 +21,7 @@ from services.jobs.queue import (
     RECONCILE_TASK,
     TRAJECTORY_TASK,
 )
-from services.persistence.db import dispose_engines
+from services.persistence.db import dispose_engines, transaction
 from services.settings import get_settings
 from workers.app import app
 
@@ -67,7 +67,7 @@ _RETRY = {
 def detect_chunk(self: Task, job_id: int, chunk: int) -> int:
     """Stage 1 of one chunk; the task that completes the last chunk enqueues the trajectory stage."""
     if runners.run_detect(get_settings(), job_id, chunk):
-        service.enqueue_trajectory(app, job_id)
+        submit.enqueue_trajectory(app, job_id)
     return job_id
 
 
@@ -81,7 +81,9 @@ def trajectory(self: Task, job_id: int) -> int:
 @app.task(name=RECONCILE_TASK, acks_late=False, ignore_result=True)
 def reconcile() -> dict[str, int]:
     """Periodic (beat): send again work whose messages were lost."""
-    return service.reconcile(get_settings(), app)
+    settings = get_settings()
+    with transaction(settings.database_url) as session:
+        return recovery.reconcile(session, app, settings.stall_seconds)
 
 
 class LibraryTask(Task):

@@ -32,7 +32,11 @@ def register(sub: Any) -> None:
         "--workers", type=int, default=os.cpu_count() or 1, help="local worker processes (0: use running workers)"
     )
     r.add_argument(
-        "--chunk-size", type=int, default=25, help="frames per per-frame task (part of the configuration; default 25)"
+        "--chunk-size",
+        type=int,
+        default=None,
+        help="frames per per-frame task (part of the configuration: the background model warms up per chunk; "
+        "default 25)",
     )
     r.add_argument(
         "--library",
@@ -169,48 +173,39 @@ def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from services.io.files import write_json
-    from services.jobs import service
+    from services.jobs import status as job_status
+    from services.jobs import submit
+    from services.jobs.configure import resolve_config
     from services.jobs.queue import client
-    from services.pipeline.config import PipelineConfig
+    from services.persistence.db import transaction
+    from services.persistence.schema import upgrade_database
+    from services.persistence.storage import store_sequence
     from services.settings import get_settings
 
     if args.workers < 0:
         raise CliError(f"--workers must be 0 or more, got {args.workers}")
-    library = library_hash = None
-    if args.library:
-        from services.hypotheses import load_library
-
-        lib = load_library(args.library)
-        library, library_hash = str(Path(args.library).resolve()), lib.content_hash
-    extra: dict[str, Any] = {}
-    if args.likelihoods:
-        from dataclasses import replace
-
-        from services.io.likelihoods import read_likelihoods
-        from services.verify import VerifyConfig
-
-        lik = read_likelihoods(args.likelihoods)
-        extra["likelihoods"] = lik
-        if lik.expand_margin is not None:
-            extra["verify"] = replace(VerifyConfig(), expand_margin=lik.expand_margin)
-    config = PipelineConfig(
-        name=args.config,
-        chunk_size=args.chunk_size,
-        seed=args.seed,
-        library=library,
-        library_hash=library_hash,
-        **extra,
-    )
-    config.check_available()
+    try:
+        config = resolve_config(
+            args.config,
+            seed=args.seed,
+            chunk_size=args.chunk_size,
+            library=args.library,
+            likelihoods=args.likelihoods,
+        )
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
     settings = get_settings()
     settings.ensure_home()
-    service.upgrade_database(settings.database_url)
-    job_id = service.submit(settings, args.sequence, config)
+    upgrade_database(settings.database_url)
+    stored = store_sequence(args.sequence, settings.sequences_dir)
     app = client(settings)
-    proc, log = start_local_workers(settings, args.workers, library) if args.workers > 0 else (None, None)
+    proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     started = time.perf_counter()
     try:
-        service.enqueue(settings, app, job_id)
+        with transaction(settings.database_url) as s:
+            rec = submit.record_sequence(s, stored)
+            job_id = submit.create_job(s, rec.id, config).id
+            submit.enqueue(s, app, job_id)
         bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
 
         def progress(status: dict[str, Any]) -> None:
@@ -226,14 +221,15 @@ def _run(args: argparse.Namespace) -> int:
                     f"the local worker pool exited with code {proc.returncode} (log: {log}); job {job_id} is unfinished"
                 )
 
-        status = service.wait(settings, app, job_id, progress, timeout=args.timeout)
+        status = job_status.wait(settings, app, job_id, progress, timeout=args.timeout)
         bar.close()
     finally:
         if proc is not None:
             stop_local_workers(proc)
     if status["status"] == "failed":
         raise CliError(f"job {job_id} failed: {status['error']}" + (f" (worker log: {log})" if log else ""))
-    doc = service.job_result(settings, job_id)
+    with transaction(settings.database_url) as s:
+        doc = job_status.job_result(s, job_id)
     write_json(args.out, doc)
     s = doc["summary"]
 
@@ -256,7 +252,7 @@ def _run(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from services.jobs.service import upgrade_database
+    from services.persistence.schema import upgrade_database
     from services.settings import get_settings
 
     if not 0 < args.port < 65536:
@@ -269,9 +265,9 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _users_create(args: argparse.Namespace) -> int:
-    from services.jobs.service import upgrade_database
     from services.persistence import repositories as repo
     from services.persistence.db import transaction
+    from services.persistence.schema import upgrade_database
     from services.settings import get_settings
 
     settings = get_settings()

@@ -16,10 +16,11 @@ it with.
 
 from __future__ import annotations
 
-import cv2
 import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from services.geometry.distance import distance_transform as exact_distance_transform
 
 FloatImage = NDArray[np.float32]
 IntArray = NDArray[np.int64]
@@ -29,18 +30,12 @@ DT_QUANT = 16.0
 
 
 def distance_transform(edges: NDArray[np.bool_]) -> FloatImage:
-    """Euclidean distance (pixels) from every pixel to the nearest edge pixel; ``(H, W)`` float32.
+    """Euclidean distance (pixels) from every pixel to the nearest edge pixel; ``(H, W)`` float32, exact
+    (:func:`services.geometry.distance.distance_transform`).
 
     Without any edge pixel, every distance is the image diagonal.
     """
-    e = np.asarray(edges, dtype=bool)
-    if e.ndim != 2:
-        raise ValueError(f"edges must be a 2-D image, got shape {e.shape}")
-    if not e.any():
-        return np.full(e.shape, float(np.hypot(*e.shape)), dtype=np.float32)
-    src = np.where(e, 0, 255).astype(np.uint8)
-    out: FloatImage = np.asarray(cv2.distanceTransform(src, cv2.DIST_L2, cv2.DIST_MASK_PRECISE), dtype=np.float32)
-    return out
+    return exact_distance_transform(edges)
 
 
 def points_image(pts: NDArray[np.int16], cx: int, cy: int, width: int, height: int) -> NDArray[np.bool_]:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from services.validation import check_fields, from_mapping, to_mapping
+from services.validation import need as check
 
 SCALE_SOURCES = ("preprocess", "geometry")
 
@@ -94,22 +96,13 @@ class HypothesisConfig:
     cross_view_limit: float = 2.0
     max_candidates: int = 1000
 
+    _config_prefix: ClassVar[str] = "hypotheses"
+
     def __post_init__(self) -> None:
-        for f in fields(self):
-            value = getattr(self, f.name)
-            kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-            if kind == "bool" and not isinstance(value, bool):
-                raise ValueError(f"HypothesisConfig.{f.name} must be true or false, got {value!r}")
-            if kind == "int" and (isinstance(value, bool) or not isinstance(value, int)):
-                raise ValueError(f"HypothesisConfig.{f.name} must be an integer, got {value!r}")
-            if kind == "float":
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                    raise ValueError(f"HypothesisConfig.{f.name} must be a finite number, got {value!r}")
-                object.__setattr__(self, f.name, float(value))
+        check_fields(self)
 
         def need(ok: bool, name: str, expected: str) -> None:
-            if not ok:
-                raise ValueError(f"HypothesisConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+            check(self, ok, name, expected)
 
         need(self.n_best >= 1, "n_best", ">= 1")
         need(0 <= self.search_radius_m <= 1.0, "search_radius_m", "in [0, 1] metres")
@@ -141,7 +134,7 @@ class HypothesisConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary of every parameter."""
-        return asdict(self)
+        return to_mapping(self)
 
     @classmethod
     def from_dict(cls, d: Any) -> HypothesisConfig:
@@ -152,9 +145,4 @@ class HypothesisConfig:
         ValueError
             On an unknown key or an invalid value, naming it.
         """
-        if not isinstance(d, dict):
-            raise ValueError(f"a hypothesis configuration must be a JSON object, got {type(d).__name__}")
-        unknown = sorted(set(d) - {f.name for f in fields(cls)})
-        if unknown:
-            raise ValueError(f"unknown hypothesis parameter(s): {', '.join(unknown)}")
-        return cls(**d)
+        return from_mapping(cls, d)

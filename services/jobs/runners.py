@@ -13,9 +13,10 @@ import time
 from collections import OrderedDict
 from datetime import UTC
 from pathlib import Path
-from typing import Any
 
-from services.hypotheses import load_library
+from sqlalchemy.orm import Session
+
+from services.hypotheses import Library, load_library
 from services.io.sequence import Sequence, load_sequence
 from services.persistence import repositories as repo
 from services.persistence.db import transaction
@@ -57,81 +58,114 @@ def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
+def _job_for_task(session: Session, job_id: int) -> tuple[Job, SequenceRecord] | None:
+    job = session.get(Job, job_id)
+    if job is None or job.status not in ("queued", "running"):
+        return None
+    seq_rec = session.get(SequenceRecord, job.sequence_id)
+    if seq_rec is None:
+        raise JobFailed(f"the job's sequence {job.sequence_id} is gone from the database")
+    return job, seq_rec
+
+
+def _config(job: Job) -> PipelineConfig:
+    try:
+        return PipelineConfig.from_dict(dict(job.config))
+    except ValueError as exc:
+        raise JobFailed(f"the job's stored configuration is not valid here: {exc}") from exc
+
+
 def run_detect(settings: Settings, job_id: int, chunk: int) -> bool:
     """Stage 1 for one chunk. Returns True when this call completed the job's last chunk
-    (the caller then enqueues the trajectory task), False otherwise (also for duplicates)."""
+    (the caller then enqueues the trajectory task), False otherwise (also for duplicates).
+
+    Two short transactions (start, then store and finish) rather than one around the compute, which
+    takes seconds and must not hold locks or a connection meanwhile."""
     url = settings.database_url
     with transaction(url) as s:
         row = repo.start_chunk(s, job_id, chunk, worker_name())
         if row is None:
             return False
-        job = s.get(Job, job_id)
-        if job is None or job.status not in ("queued", "running"):
+        found = _job_for_task(s, job_id)
+        if found is None:
             return False
-        seq_rec = s.get(SequenceRecord, job.sequence_id)
-        if seq_rec is None:
-            raise JobFailed(f"the job's sequence {job.sequence_id} is gone from the database")
+        job, seq_rec = found
         first, last = row.first_index, row.last_index
-        config_doc = dict(job.config)
+        config = _config(job)
         path = seq_rec.storage_path
-    config = PipelineConfig.from_dict(config_doc)
     seq = _open(path)
     indices = [i for i in seq.indices if first <= i <= last]
     start = time.perf_counter()
     try:
-        library = None if config.library is None else load_library(config.library)
-        rows = detect_chunk(seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library)
+        library = None if config.library is None else _library(config)
+        observations = detect_chunk(
+            seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library
+        )
     except (ValueError, OSError) as exc:
         raise JobFailed(f"frames {first}-{last}: {exc}") from exc
     seconds = time.perf_counter() - start
     with transaction(url) as s:
-        repo.upsert_observations(s, job_id, rows)
+        repo.upsert_observations(s, job_id, observations)
         return repo.finish_chunk(s, job_id, chunk, seconds)
 
 
+def _library(config: PipelineConfig) -> Library:
+    """The job's library, refused when its content is not the one the job was configured with."""
+    if config.library is None:
+        raise JobFailed("the job names no library")
+    try:
+        library = load_library(config.library)
+    except (OSError, ValueError) as exc:
+        raise JobFailed(f"cannot load the job's library {config.library}: {exc}") from exc
+    if library.content_hash != config.library_hash:
+        raise JobFailed(
+            f"the library at {config.library} has content hash {library.content_hash}, but the job was "
+            f"configured with {config.library_hash}; it was rebuilt or replaced since"
+        )
+    return library
+
+
 def run_trajectory(settings: Settings, job_id: int) -> None:
-    """Stage 2: in frame order, writing results every few frames; finishes the job."""
+    """Stage 2: in frame order, committing answers with a checkpoint of the stage every few frames,
+    so that a redelivered task resumes from the last checkpoint; finishes the job."""
     url = settings.database_url
     with transaction(url) as s:
-        job = s.get(Job, job_id)
-        if job is None or job.status not in ("queued", "running") or job.stage != "trajectory":
+        found = _job_for_task(s, job_id)
+        if found is None or found[0].stage != "trajectory":
             return
-        seq_rec = s.get(SequenceRecord, job.sequence_id)
-        if seq_rec is None:
-            raise JobFailed(f"the job's sequence {job.sequence_id} is gone from the database")
-        config = PipelineConfig.from_dict(dict(job.config))
+        job, seq_rec = found
+        config = _config(job)
         path = seq_rec.storage_path
-        obs = [(o.frame_index, dict(o.payload), o.seconds) for o in repo.observations(s, job_id)]
-        chunk_seconds = sum(c.seconds or 0.0 for c in repo.chunks_of(s, job_id))
+        indices = repo.observation_indices(s, job_id)
+        state, done = repo.trajectory_checkpoint(job)
         started = job.started_at
-        repo.touch_trajectory(s, job_id, 0)
+        repo.touch_trajectory(s, job_id)
     seq = _open(path)
-    missing = sorted(set(seq.indices) - {o[0] for o in obs})
+    missing = sorted(set(seq.indices) - set(indices))
     if missing:
         raise JobFailed(f"stage 1 left frames without observations: {missing[:10]}")
     gt = seq.groundtruth
-    stage = TrajectoryStage(config, gt.people if gt is not None else None)
-    batch: list[dict[str, Any]] = []
-    all_rows: list[dict[str, Any]] = []
+    stage = TrajectoryStage(config, gt.people if gt is not None else None, state)
     start = time.perf_counter()
-    for k, (index, payload, _) in enumerate(obs):
-        rows = stage.step(index, payload)
-        batch.extend(rows)
-        all_rows.extend(rows)
-        if (k + 1) % RESULT_BATCH_FRAMES == 0 or k + 1 == len(obs):
-            with transaction(url) as s:
-                repo.upsert_results(s, job_id, batch)
-                repo.touch_trajectory(s, job_id, k + 1)
-            batch = []
+    for k in range(done, len(indices), RESULT_BATCH_FRAMES):
+        batch = indices[k : k + RESULT_BATCH_FRAMES]
+        with transaction(url) as s:
+            observations = repo.observations(s, job_id, batch[0], batch[-1])
+        answers = [a for obs in observations for a in stage.step(obs)]
+        with transaction(url) as s:
+            repo.upsert_answers(s, job_id, answers)
+            repo.save_trajectory(s, job_id, stage.state, k + len(batch))
     trajectory_seconds = time.perf_counter() - start
-    compute = sum(o[2] for o in obs) + sum(r["seconds"] for r in all_rows)
-    doc = build_result(all_rows, seq.indices, config.to_dict(), {}, compute)
-    wall = None
-    if started is not None:
-        # SQLite returns naive datetimes (stored as UTC)
-        st = started if started.tzinfo else started.replace(tzinfo=UTC)
-        wall = (utcnow() - st).total_seconds()
     with transaction(url) as s:
+        answers = repo.answers(s, job_id)
+        compute = repo.observation_seconds(s, job_id) + sum(a.seconds for a in answers)
+        chunk_seconds = sum(c.seconds or 0.0 for c in repo.chunks_of(s, job_id))
+        doc = build_result(answers, indices, config.to_dict(), {}, compute)
+        wall = None
+        if started is not None:
+            # SQLite returns naive datetimes (stored as UTC)
+            st = started if started.tzinfo else started.replace(tzinfo=UTC)
+            wall = (utcnow() - st).total_seconds()
         repo.finish_job(
             s,
             job_id,

@@ -3,7 +3,7 @@ transaction at the boundary (``with session.begin():``)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -45,8 +45,37 @@ def engine_for(url: str) -> Engine:
     return engine
 
 
+_FACTORIES: dict[str, sessionmaker[Session]] = {}
+_AFTER_COMMIT = "posetrellis_after_commit"
+
+
+def _run_after_commit(session: Session) -> None:
+    callbacks = session.info.pop(_AFTER_COMMIT, [])
+    for fn in callbacks:
+        fn()
+
+
+def _drop_after_commit(session: Session, *_: Any) -> None:
+    session.info.pop(_AFTER_COMMIT, None)
+
+
 def session_factory(url: str) -> sessionmaker[Session]:
-    return sessionmaker(bind=engine_for(url), expire_on_commit=False)
+    """One session factory per URL per process; its sessions run :func:`after_commit` callbacks."""
+    factory = _FACTORIES.get(url)
+    if factory is None:
+        factory = _FACTORIES[url] = sessionmaker(bind=engine_for(url), expire_on_commit=False)
+        event.listen(factory, "after_commit", _run_after_commit)
+        event.listen(factory, "after_rollback", _drop_after_commit)
+    return factory
+
+
+def after_commit(session: Session, fn: Callable[[], None]) -> None:
+    """Call ``fn`` once the transaction the session is in commits, and never if it rolls back.
+
+    For side effects that must not run before the data they refer to is visible to others: a
+    task message sent before its job's rows commit can reach a worker that does not find them.
+    """
+    session.info.setdefault(_AFTER_COMMIT, []).append(fn)
 
 
 @contextmanager
@@ -64,3 +93,10 @@ def dispose_engines() -> None:
     """Close pooled connections (after a fork, or when the database was restarted)."""
     for engine in _ENGINES.values():
         engine.dispose()
+
+
+def reset_engines() -> None:
+    """Forget every engine and session factory (tests that create databases per test)."""
+    dispose_engines()
+    _ENGINES.clear()
+    _FACTORIES.clear()

@@ -6,7 +6,18 @@ from __future__ import annotations
 from datetime import UTC, datetime
 from typing import Any, ClassVar
 
-from sqlalchemy import JSON, BigInteger, DateTime, Float, ForeignKey, Integer, String, Text, UniqueConstraint
+from sqlalchemy import (
+    JSON,
+    BigInteger,
+    DateTime,
+    Float,
+    ForeignKey,
+    Integer,
+    LargeBinary,
+    String,
+    Text,
+    UniqueConstraint,
+)
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
 
@@ -46,6 +57,8 @@ class SequenceRecord(Base):
     storage_path: Mapped[str] = mapped_column(Text)
     cameras: Mapped[list[Any]] = mapped_column(JSON)
     frame_count: Mapped[int] = mapped_column(Integer)
+    frame_indices: Mapped[list[Any] | None] = mapped_column(JSON, nullable=True)
+    """The sequence's frame indices, increasing (null for sequences stored before migration 0003)."""
     fps: Mapped[float] = mapped_column(Float)
     has_groundtruth: Mapped[bool] = mapped_column(default=False)
     size_bytes: Mapped[int] = mapped_column(BigInteger, default=0)
@@ -92,6 +105,9 @@ class Job(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     trajectory_enqueued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
+    trajectory_state: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    """The trajectory stage's checkpoint (:func:`services.io.records.encode_state`) after ``frames_tracked``
+    frames, committed with their results: a redelivered trajectory task resumes there."""
 
 
 class JobChunk(Base):
@@ -113,14 +129,17 @@ class JobChunk(Base):
     seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
 
 
-class FrameObservation(Base):
-    """Stage-1 output of one frame: people found, their hypotheses, timings (JSON)."""
+class FrameObservationRow(Base):
+    """Stage-1 output of one frame (:func:`services.io.records.encode_observation`): people found,
+    regions of interest, counts and timings in ``payload`` (JSON); candidates, verified hypotheses and
+    image evidence in ``data`` (binary)."""
 
     __tablename__ = "frame_observations"
 
     job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
     frame_index: Mapped[int] = mapped_column(Integer, primary_key=True)
     payload: Mapped[dict[str, Any]] = mapped_column(JSON)
+    data: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
     candidate_count: Mapped[int] = mapped_column(Integer, default=0)
     seconds: Mapped[float] = mapped_column(Float, default=0.0)
 

@@ -8,13 +8,16 @@ from collections.abc import Iterable, Mapping
 from datetime import datetime, timedelta
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
 from sqlalchemy import func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
+from services.io.records import decode_observation, decode_state, encode_observation, encode_state
 from services.persistence.models import (
     ApiToken,
-    FrameObservation,
+    FrameObservationRow,
     FrameResult,
     Job,
     JobChunk,
@@ -24,6 +27,7 @@ from services.persistence.models import (
     utcnow,
 )
 from services.persistence.storage import StoredSequence
+from services.pipeline.records import FrameObservation, PersonAnswer, Pose3D, TrajectoryState
 
 
 # -- upserts ----------------------------------------------------------------------------------------
@@ -86,6 +90,7 @@ def get_or_create_sequence(session: Session, stored: StoredSequence, user_id: in
         storage_path=str(stored.path),
         cameras=list(stored.cameras),
         frame_count=stored.frame_count,
+        frame_indices=list(stored.frame_indices),
         fps=stored.fps,
         has_groundtruth=stored.has_groundtruth,
         size_bytes=stored.size_bytes,
@@ -193,7 +198,9 @@ def finish_chunk(session: Session, job_id: int, chunk: int, seconds: float) -> b
     # lock the job row before counting: two chunks finishing at once on PostgreSQL (read committed)
     # each counted before the other committed, and the later writer stored its stale count
     session.execute(select(Job.id).where(Job.id == job_id).with_for_update())
-    done = session.scalar(select(func.count()).select_from(FrameObservation).where(FrameObservation.job_id == job_id))
+    done = session.scalar(
+        select(func.count()).select_from(FrameObservationRow).where(FrameObservationRow.job_id == job_id)
+    )
     session.execute(update(Job).where(Job.id == job_id).values(frames_detected=int(done or 0)))
     remaining = session.scalar(
         select(func.count()).select_from(JobChunk).where(JobChunk.job_id == job_id, JobChunk.status != "done")
@@ -265,29 +272,141 @@ def finish_job(session: Session, job_id: int, summary: Mapping[str, Any], timing
 
 
 # -- per-frame data ---------------------------------------------------------------------------------
-def upsert_observations(session: Session, job_id: int, rows: list[dict[str, Any]]) -> None:
-    """Rows: ``frame_index``, ``payload`` (JSON), ``candidate_count``, ``seconds``."""
-    upsert(session, FrameObservation, [dict(r, job_id=job_id) for r in rows], ["job_id", "frame_index"])
+def upsert_observations(session: Session, job_id: int, observations: list[FrameObservation]) -> None:
+    """Store stage-1 records (upserts keyed by job and frame: a redelivered chunk overwrites its own rows)."""
+    rows = []
+    for obs in observations:
+        payload, data = encode_observation(obs)
+        rows.append(
+            {
+                "job_id": job_id,
+                "frame_index": int(obs.index),
+                "payload": payload,
+                "data": data,
+                "candidate_count": int(obs.candidate_count),
+                "seconds": float(obs.seconds),
+            }
+        )
+    upsert(session, FrameObservationRow, rows, ["job_id", "frame_index"])
 
 
-def observations(session: Session, job_id: int) -> list[FrameObservation]:
+def observation_indices(session: Session, job_id: int) -> list[int]:
+    """The frames of a job that have stage-1 records, increasing."""
     return list(
         session.scalars(
-            select(FrameObservation).where(FrameObservation.job_id == job_id).order_by(FrameObservation.frame_index)
+            select(FrameObservationRow.frame_index)
+            .where(FrameObservationRow.job_id == job_id)
+            .order_by(FrameObservationRow.frame_index)
         )
     )
 
 
-def upsert_results(session: Session, job_id: int, rows: list[dict[str, Any]]) -> None:
-    """Rows keyed by ``frame_index`` and ``person_id``; see :class:`FrameResult` for the columns."""
-    upsert(session, FrameResult, [dict(r, job_id=job_id) for r in rows], ["job_id", "frame_index", "person_id"])
+def observation_seconds(session: Session, job_id: int) -> float:
+    """Stage 1's compute seconds over a job's frames."""
+    total = session.scalar(select(func.sum(FrameObservationRow.seconds)).where(FrameObservationRow.job_id == job_id))
+    return float(total or 0.0)
 
 
-def results(session: Session, job_id: int) -> list[FrameResult]:
-    return list(
-        session.scalars(
-            select(FrameResult)
-            .where(FrameResult.job_id == job_id)
-            .order_by(FrameResult.frame_index, FrameResult.person_id)
+def observations(
+    session: Session, job_id: int, first: int | None = None, last: int | None = None
+) -> list[FrameObservation]:
+    """A job's stage-1 records in frame order (those with ``first <= frame_index <= last`` when given).
+
+    Raises
+    ------
+    ValueError
+        If a record was stored in an older format.
+    """
+    q = select(FrameObservationRow).where(FrameObservationRow.job_id == job_id)
+    if first is not None:
+        q = q.where(FrameObservationRow.frame_index >= first)
+    if last is not None:
+        q = q.where(FrameObservationRow.frame_index <= last)
+    rows = session.scalars(q.order_by(FrameObservationRow.frame_index))
+    return [decode_observation(r.payload, r.data) for r in rows]
+
+
+def _floats(a: Any) -> list[Any] | None:
+    return None if a is None else np.asarray(a, dtype=np.float64).tolist()
+
+
+def _array(v: Any) -> NDArray[np.float64] | None:
+    return None if v is None else np.asarray(v, dtype=np.float64)
+
+
+def answer_row(job_id: int, a: PersonAnswer) -> dict[str, Any]:
+    """The ``frame_results`` row of an answer (:func:`answer_from_row` reads it back)."""
+    sm = a.smoothed
+    return {
+        "job_id": job_id,
+        "frame_index": int(a.frame_index),
+        "person_id": int(a.person_id),
+        "root": _floats(a.online.root),
+        "angles": _floats(a.online.angles),
+        "joints": _floats(a.online.joints),
+        "error_cm": a.online.error_cm,
+        "root_error_cm": a.root_error_cm,
+        "smoothed_root": None if sm is None else _floats(sm.root),
+        "smoothed_angles": None if sm is None else _floats(sm.angles),
+        "smoothed_joints": None if sm is None else _floats(sm.joints),
+        "smoothed_error_cm": None if sm is None else sm.error_cm,
+        "log_likelihood": a.log_likelihood,
+        "candidate_count": int(a.candidate_count),
+        "seconds": float(a.seconds),
+    }
+
+
+def answer_from_row(r: FrameResult) -> PersonAnswer:
+    """The answer a ``frame_results`` row holds."""
+    smoothed = None
+    if r.smoothed_root is not None:
+        smoothed = Pose3D(
+            root=np.asarray(r.smoothed_root, dtype=np.float64),
+            angles=_array(r.smoothed_angles),
+            joints=_array(r.smoothed_joints),
+            error_cm=r.smoothed_error_cm,
         )
+    return PersonAnswer(
+        frame_index=int(r.frame_index),
+        person_id=int(r.person_id),
+        online=Pose3D(
+            root=np.asarray(r.root, dtype=np.float64),
+            angles=_array(r.angles),
+            joints=_array(r.joints),
+            error_cm=r.error_cm,
+        ),
+        smoothed=smoothed,
+        root_error_cm=r.root_error_cm,
+        log_likelihood=r.log_likelihood,
+        candidate_count=int(r.candidate_count or 0),
+        seconds=float(r.seconds or 0.0),
     )
+
+
+def upsert_answers(session: Session, job_id: int, answers: list[PersonAnswer]) -> None:
+    """Store answers, keyed by job, frame and person (a redone frame overwrites its own rows)."""
+    upsert(session, FrameResult, [answer_row(job_id, a) for a in answers], ["job_id", "frame_index", "person_id"])
+
+
+def answers(session: Session, job_id: int) -> list[PersonAnswer]:
+    """A job's answers by frame, then person."""
+    rows = session.scalars(
+        select(FrameResult).where(FrameResult.job_id == job_id).order_by(FrameResult.frame_index, FrameResult.person_id)
+    )
+    return [answer_from_row(r) for r in rows]
+
+
+def save_trajectory(session: Session, job_id: int, state: TrajectoryState, frames_tracked: int) -> None:
+    """Checkpoint the trajectory stage (with the heartbeat) after ``frames_tracked`` frames."""
+    session.execute(
+        update(Job)
+        .where(Job.id == job_id)
+        .values(trajectory_state=encode_state(state), frames_tracked=frames_tracked, heartbeat_at=utcnow())
+    )
+
+
+def trajectory_checkpoint(job: Job) -> tuple[TrajectoryState, int]:
+    """Where a job's trajectory stage stands: its state and the number of frames behind it."""
+    if job.trajectory_state is None:
+        return TrajectoryState(), 0
+    return decode_state(job.trajectory_state), int(job.frames_tracked)

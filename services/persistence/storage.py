@@ -14,7 +14,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.io.sequence import Sequence, load_sequence, open_sequence
+from services.io.sequence import Sequence, open_sequence
 
 
 @dataclass(frozen=True)
@@ -24,6 +24,7 @@ class StoredSequence:
     name: str
     cameras: list[str]
     frame_count: int
+    frame_indices: tuple[int, ...]
     fps: float
     has_groundtruth: bool
     size_bytes: int
@@ -51,6 +52,7 @@ def _describe(seq: Sequence, digest: str, path: Path, name: str, size: int) -> S
         name=name,
         cameras=seq.cameras,
         frame_count=seq.n_frames,
+        frame_indices=tuple(int(i) for i in seq.indices),
         fps=float(seq.rig.fps or 0.0),
         has_groundtruth=seq.groundtruth is not None,
         size_bytes=size,
@@ -73,18 +75,19 @@ def store_sequence(source: str | os.PathLike[str], sequences_dir: Path) -> Store
     sequences_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".incoming-", dir=sequences_dir))
     try:
+        # validated once, while copying; the copy has the same files, so its description holds for it
         with open_sequence(src) as seq:
             shutil.copytree(seq.root, tmp / "seq")
-        stored = tmp / "seq"
-        digest, size = content_hash(stored)
-        final = sequences_dir / digest
-        seq2 = load_sequence(stored)
+            stored = tmp / "seq"
+            digest, size = content_hash(stored)
+            final = sequences_dir / digest
+            described = _describe(seq, digest, final, name, size)
         if not final.exists():
             try:
                 os.replace(stored, final)
             except OSError:
                 if not final.exists():
                     raise
-        return _describe(seq2, digest, final, name, size)
+        return described
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

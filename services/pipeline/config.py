@@ -17,14 +17,15 @@ stages do not exist yet is refused with a message that says so.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
 
 from services.hypotheses.config import HypothesisConfig
 from services.io.likelihoods import read_likelihoods
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
+from services.validation import ConfigError, check_fields, from_mapping, need, to_mapping
 from services.verify.config import VerifyConfig
 from services.verify.likelihood import Likelihoods
 
@@ -46,32 +47,51 @@ _NEEDS: dict[str, tuple[str, ...]] = {
 class TrackConfig:
     """Association of people across frames (person ids stay the same along a track)."""
 
+    _config_prefix: ClassVar[str] = "track"
+
     max_step_m: float = 0.6
     """Largest move of a person's root between consecutive frames that still continues a track."""
 
     def __post_init__(self) -> None:
-        if not self.max_step_m > 0:
-            raise ValueError(f"track.max_step_m must be positive, got {self.max_step_m!r}")
+        check_fields(self)
+        need(self, self.max_step_m > 0, "max_step_m", "positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_mapping(self)
+
+    @classmethod
+    def from_dict(cls, d: Any) -> TrackConfig:
+        return from_mapping(cls, d)
+
+
+@dataclass(frozen=True)
+class LibraryRef:
+    """Which exemplar library a job uses: where it is and its content hash (checked by the workers)."""
+
+    path: str
+    content_hash: str
 
 
 @dataclass(frozen=True)
 class PipelineConfig:
-    """A full estimation configuration.
+    """A job's full configuration: every compute parameter, stored whole with the job and its result.
+
+    Build one with :func:`job_config` (defaults plus overrides); the CLI, the API and the workers all
+    do, and the workers read it back from the job with :meth:`from_dict`.
 
     Parameters
     ----------
     name : str
         One of :data:`CONFIG_NAMES`.
-    chunk_size : int
-        Frames per per-frame task. Part of the configuration (not of the deployment) because the
-        background model is warmed up per chunk: the same chunking gives the same result on one
-        worker or many.
     seed : int
         Seed of every random choice in the pipeline.
+    preprocess : PreprocessConfig
+        Its ``chunk_frames`` is the job's chunk size (:attr:`chunk_size`), the one place it is set.
     """
 
+    _config_prefix: ClassVar[str] = ""
+
     name: str = "s-det"
-    chunk_size: int = 25
     seed: int = 0
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     track: TrackConfig = field(default_factory=TrackConfig)
@@ -88,19 +108,34 @@ class PipelineConfig:
     Stored in full with the result."""
 
     def __post_init__(self) -> None:
-        if self.name not in CONFIG_NAMES:
-            raise ValueError(f"unknown configuration {self.name!r}; expected one of {', '.join(CONFIG_NAMES)}")
-        if isinstance(self.chunk_size, bool) or not isinstance(self.chunk_size, int) or self.chunk_size < 1:
-            raise ValueError(f"chunk_size must be a positive integer, got {self.chunk_size!r}")
-        if (
-            isinstance(self.keep_candidates, bool)
-            or not isinstance(self.keep_candidates, int)
-            or self.keep_candidates < 1
-        ):
-            raise ValueError(f"keep_candidates must be a positive integer, got {self.keep_candidates!r}")
-        if self.preprocess.chunk_frames != self.chunk_size:
-            # one knob: the job's chunks are the pre-processing's chunks (warm-up per chunk)
-            object.__setattr__(self, "preprocess", replace(self.preprocess, chunk_frames=self.chunk_size))
+        check_fields(self)
+        need(self, self.name in CONFIG_NAMES, "name", f"one of {', '.join(CONFIG_NAMES)}")
+        need(self, self.keep_candidates >= 1, "keep_candidates", "a positive integer")
+        need(self, self.seed >= 0, "seed", "a non-negative integer")
+        need(
+            self,
+            (self.library is None) == (self.library_hash is None),
+            "library_hash",
+            "given exactly when library is (the workers check the library against it)",
+        )
+        if self.hypotheses.scale_source == "preprocess":
+            # hypothesis generation reads the pre-processing's scale: both must describe the same one
+            if self.preprocess.scale_mode != "pixels_per_metre":
+                raise ConfigError(
+                    "hypotheses.scale_source 'preprocess' needs preprocess.scale_mode 'pixels_per_metre', got "
+                    f"{self.preprocess.scale_mode!r}; set hypotheses.scale_source to 'geometry' instead"
+                )
+            if self.hypotheses.preprocess_pixels_per_metre != self.preprocess.target_pixels_per_metre:
+                raise ConfigError(
+                    "hypotheses.preprocess_pixels_per_metre "
+                    f"({self.hypotheses.preprocess_pixels_per_metre:g}) must equal "
+                    f"preprocess.target_pixels_per_metre ({self.preprocess.target_pixels_per_metre:g})"
+                )
+
+    @property
+    def chunk_size(self) -> int:
+        """Frames per per-frame task: ``preprocess.chunk_frames`` (the background model warms up per chunk)."""
+        return self.preprocess.chunk_frames
 
     @property
     def stages(self) -> tuple[str, ...]:
@@ -121,40 +156,107 @@ class PipelineConfig:
             )
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "name": self.name,
-            "chunk_size": self.chunk_size,
-            "seed": self.seed,
-            "preprocess": self.preprocess.to_dict(),
-            "track": asdict(self.track),
-            "hypotheses": self.hypotheses.to_dict(),
-            "library": self.library,
-            "library_hash": self.library_hash,
-            "keep_candidates": self.keep_candidates,
-            "verify": self.verify.to_dict(),
-            "likelihoods": self.likelihoods.to_dict(),
-            "stages": list(self.stages),
-        }
+        """The stored form: every parameter, the fitted likelihoods in full, and (for readers) the stages run."""
+        d = to_mapping(self)
+        d["likelihoods"] = self.likelihoods.to_dict()
+        d["stages"] = list(self.stages)
+        return d
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> PipelineConfig:
-        known = {f.name for f in fields(TrackConfig)}
-        unknown = set(d.get("track", {})) - known
-        if unknown:
-            raise ValueError(f"unknown track parameters: {', '.join(sorted(unknown))}")
-        return cls(
-            name=d.get("name", "s-det"),
-            chunk_size=d.get("chunk_size", 10),
-            seed=d.get("seed", 0),
-            preprocess=PreprocessConfig.from_dict(d.get("preprocess", {})),
-            track=TrackConfig(**d.get("track", {})),
-            hypotheses=HypothesisConfig.from_dict(d.get("hypotheses", {})),
-            library=d.get("library"),
-            library_hash=d.get("library_hash"),
-            keep_candidates=d.get("keep_candidates", 20),
-            verify=VerifyConfig.from_dict(d.get("verify", {})),
-            likelihoods=Likelihoods.from_dict(d["likelihoods"]) if "likelihoods" in d else read_likelihoods(),
+    def from_dict(cls, d: Any) -> PipelineConfig:
+        """Rebuild a stored configuration (:meth:`to_dict`); ``stages`` is derived and ignored.
+
+        Documents written before the chunk size had one field carry a top-level ``chunk_size`` equal to
+        ``preprocess.chunk_frames``; it is accepted when it agrees.
+        """
+        if not isinstance(d, Mapping):
+            raise ConfigError(f"a configuration must be a JSON object, got {type(d).__name__}")
+        doc = {k: v for k, v in d.items() if k not in ("stages", "chunk_size")}
+        if "chunk_size" in d:
+            pre = dict(doc.get("preprocess") or {})
+            if pre.setdefault("chunk_frames", d["chunk_size"]) != d["chunk_size"]:
+                raise ConfigError(
+                    f"chunk_size ({d['chunk_size']!r}) disagrees with preprocess.chunk_frames ({pre['chunk_frames']!r})"
+                )
+            doc["preprocess"] = pre
+        return from_mapping(cls, doc, converters={"likelihoods": Likelihoods.from_dict})
+
+
+OVERRIDABLE: tuple[str, ...] = ("preprocess", "track", "hypotheses", "keep_candidates", "verify")
+"""Top-level keys of a configuration that :func:`job_config` overrides may set (nested objects merge)."""
+
+
+def _merge(base: Mapping[str, Any], over: Mapping[str, Any], where: str) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, Mapping):
+            if not isinstance(out.get(key, {}), Mapping):
+                raise ConfigError(f"{where}{key} is not a group of parameters; got an object for it")
+            out[key] = _merge(out.get(key, {}), value, f"{where}{key}.")
+        else:
+            out[key] = value
+    return out
+
+
+def job_config(
+    name: str = "s-det",
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    seed: int | None = None,
+    chunk_size: int | None = None,
+    library: LibraryRef | None = None,
+    likelihoods: Likelihoods | None = None,
+) -> PipelineConfig:
+    """A job's full configuration from the defaults plus overrides: the one way every caller builds it.
+
+    Parameters
+    ----------
+    name : str
+        One of :data:`CONFIG_NAMES`.
+    overrides : mapping, optional
+        Parameters to change, nested as in :meth:`PipelineConfig.to_dict` (for example
+        ``{"verify": {"keep": 30}, "preprocess": {"warmup_frames": 10}}``); only the keys of
+        :data:`OVERRIDABLE`. Unknown keys and invalid values are refused, naming the field.
+    seed, chunk_size : int, optional
+        The job's seed and chunk size (``preprocess.chunk_frames``).
+    library : LibraryRef, optional
+        The exemplar library (its path and content hash); None: people only.
+    likelihoods : Likelihoods, optional
+        A fit other than the packaged one. Its cross-validated clustering threshold
+        (``expand_margin``) becomes ``verify.expand_margin`` unless the overrides set that.
+
+    Raises
+    ------
+    ConfigError
+        On an unknown configuration name or key, or an invalid value; the message names the field.
+    """
+    if name not in CONFIG_NAMES:
+        raise ConfigError(f"unknown configuration {name!r}; expected one of {', '.join(CONFIG_NAMES)}")
+    over = dict(overrides or {})
+    unknown = sorted(set(over) - set(OVERRIDABLE))
+    if unknown:
+        raise ConfigError(
+            f"unknown configuration parameter(s): {', '.join(unknown)}; overrides may set {', '.join(OVERRIDABLE)}"
         )
+    for key in ("preprocess", "track", "hypotheses", "verify"):
+        if key in over and not isinstance(over[key], Mapping):
+            raise ConfigError(f"{key} must be an object of parameters, got {over[key]!r}")
+    if chunk_size is not None:
+        over = _merge(over, {"preprocess": {"chunk_frames": chunk_size}}, "")
+    lik = likelihoods if likelihoods is not None else read_likelihoods()
+    if lik.expand_margin is not None and "expand_margin" not in over.get("verify", {}):
+        over = _merge(over, {"verify": {"expand_margin": lik.expand_margin}}, "")
+    ppm = over.get("preprocess", {}).get("target_pixels_per_metre")
+    if ppm is not None and "preprocess_pixels_per_metre" not in over.get("hypotheses", {}):
+        # the scale hypothesis generation assumes follows the pre-processing's unless set apart
+        over = _merge(over, {"hypotheses": {"preprocess_pixels_per_metre": ppm}}, "")
+    doc: dict[str, Any] = _merge({"name": name}, over, "")
+    doc["likelihoods"] = lik
+    if seed is not None:
+        doc["seed"] = seed
+    if library is not None:
+        doc["library"], doc["library_hash"] = library.path, library.content_hash
+    return from_mapping(PipelineConfig, doc, converters={"likelihoods": lambda v: v})
 
 
 def job_chunks(indices: Sequence[int], config: PipelineConfig) -> list[list[int]]:

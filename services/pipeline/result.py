@@ -5,57 +5,64 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from services.body.model import JOINT_NAMES, POSE_NAMES
 from services.pipeline.evaluate import summarize
+from services.pipeline.records import PersonAnswer
 
 RESULT_VERSION = 1
 
 
+def _joints(a: NDArray[np.float64] | None) -> dict[str, list[float]] | None:
+    return None if a is None else {n: [float(x) for x in row] for n, row in zip(JOINT_NAMES, a, strict=True)}
+
+
+def _angles(a: NDArray[np.float64] | None) -> dict[str, float] | None:
+    return None if a is None else {n: float(x) for n, x in zip(POSE_NAMES, a, strict=True)}
+
+
 def build_result(
-    rows: Sequence[Mapping[str, Any]],
+    answers: Sequence[PersonAnswer],
     indices: Sequence[int],
     config: Mapping[str, Any],
     sequence: Mapping[str, Any],
     seconds_total: float,
     job: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Assemble the result document from result rows (one per person and frame).
+    """Assemble the result document from the answers (one per person and frame).
 
     ``summary.mean_error_cm`` / ``std_error_cm`` are the Eq. 8 errors over every person-frame
     with a pose and ground truth (null when none); ``seconds_per_triplet`` is the compute time
     per frame (all stages, all cameras), ``seconds_total / len(indices)``.
     """
-    by_frame: dict[int, list[Mapping[str, Any]]] = {i: [] for i in indices}
-    for r in rows:
-        by_frame.setdefault(int(r["frame_index"]), []).append(r)
+    by_frame: dict[int, list[PersonAnswer]] = {int(i): [] for i in indices}
+    for a in answers:
+        by_frame.setdefault(int(a.frame_index), []).append(a)
     frames = []
     for i in sorted(by_frame):
         people = []
-        for r in sorted(by_frame[i], key=lambda x: x["person_id"]):
-            joints = r.get("joints")
-            angles = r.get("angles")
+        for a in sorted(by_frame[i], key=lambda x: x.person_id):
             people.append(
                 {
-                    "id": int(r["person_id"]),
-                    "joints": None if joints is None else dict(zip(JOINT_NAMES, joints, strict=True)),
-                    "angles": None if angles is None else dict(zip(POSE_NAMES, angles, strict=True)),
-                    "root": r["root"],
-                    "error_cm": r.get("error_cm"),
-                    "root_error_cm": r.get("root_error_cm"),
+                    "id": int(a.person_id),
+                    "joints": _joints(a.online.joints),
+                    "angles": _angles(a.online.angles),
+                    "root": [float(x) for x in a.online.root],
+                    "error_cm": a.online.error_cm,
+                    "root_error_cm": a.root_error_cm,
                     "smoothed": None
-                    if r.get("smoothed_joints") is None
-                    else {
-                        "joints": dict(zip(JOINT_NAMES, r["smoothed_joints"], strict=True)),
-                        "error_cm": r.get("smoothed_error_cm"),
-                    },
-                    "log_likelihood": r.get("log_likelihood"),
-                    "candidates": int(r.get("candidate_count", 0)),
+                    if a.smoothed is None or a.smoothed.joints is None
+                    else {"joints": _joints(a.smoothed.joints), "error_cm": a.smoothed.error_cm},
+                    "log_likelihood": a.log_likelihood,
+                    "candidates": int(a.candidate_count),
                 }
             )
         frames.append({"index": i, "people": people})
-    mean, std, n = summarize([r.get("error_cm") for r in rows])
-    rmean, rstd, rn = summarize([r.get("root_error_cm") for r in rows])
-    smean, sstd, _ = summarize([r.get("smoothed_error_cm") for r in rows])
+    mean, std, n = summarize([a.online.error_cm for a in answers])
+    rmean, rstd, rn = summarize([a.root_error_cm for a in answers])
+    smean, sstd, _ = summarize([None if a.smoothed is None else a.smoothed.error_cm for a in answers])
     return {
         "version": RESULT_VERSION,
         "sequence": dict(sequence),
@@ -71,7 +78,7 @@ def build_result(
             "root_std_error_cm": rstd,
             "root_evaluated_person_frames": rn,
             "frames": len(frames),
-            "person_frames": len(rows),
+            "person_frames": len(answers),
             "seconds_per_triplet": seconds_total / max(len(indices), 1),
         },
         "frames": frames,

@@ -8,6 +8,7 @@ from typing import Any
 from services.hypotheses import Library
 from services.io.sequence import Sequence
 from services.pipeline.config import PipelineConfig, job_chunks
+from services.pipeline.records import FrameObservation
 from services.pipeline.result import build_result
 from services.pipeline.stages import TrajectoryStage, detect_chunk
 
@@ -29,15 +30,17 @@ def run_direct(
     """
     config.check_available()
     backgrounds = sequence_backgrounds(seq)
-    observations = []
+    observations: list[FrameObservation] = []
     for chunk in job_chunks(seq.indices, config):
         observations.extend(detect_chunk(seq.read_frame, seq.rig, chunk, seq.indices, config, backgrounds, library))
         if progress is not None:
             progress(len(chunk))
     gt = seq.groundtruth
     stage = TrajectoryStage(config, gt.people if gt is not None else None)
-    rows = []
-    for obs in sorted(observations, key=lambda o: o["frame_index"]):
-        rows.extend(stage.step(obs["frame_index"], obs["payload"]))
-    seconds = sum(o["seconds"] for o in observations) + sum(r["seconds"] for r in rows)
-    return build_result(rows, seq.indices, config.to_dict(), {"cameras": seq.cameras, "frames": seq.n_frames}, seconds)
+    answers = []
+    for obs in sorted(observations, key=lambda o: o.index):
+        answers.extend(stage.step(obs))
+    seconds = sum(o.seconds for o in observations) + sum(a.seconds for a in answers)
+    return build_result(
+        answers, seq.indices, config.to_dict(), {"cameras": seq.cameras, "frames": seq.n_frames}, seconds
+    )

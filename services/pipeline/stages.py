@@ -1,19 +1,20 @@
-"""The two stages of a job, as pure functions over frames and per-frame payloads.
+"""The two stages of a job, as pure functions over stage records (:mod:`services.pipeline.records`).
 
 Stage 1 (:func:`detect_chunk`) runs per chunk of frames, in parallel: pre-processing (people,
-regions of interest, scale, edges) and, as those stages land, hypothesis generation and
-verification of the detections. Its per-frame output is a JSON payload.
+regions of interest, scale, edges), single-view hypothesis generation and multi-view verification
+of the detections, and the image evidence that later stages verify against. Its output is one
+:class:`~services.pipeline.records.FrameObservation` per frame.
 
-Stage 2 (:class:`TrajectoryStage`) runs once per sequence, in frame order: it associates people
-across frames (ids), and selects each person's answer per frame (for ``s-det``, the best
-verified hypothesis; the List Viterbi window slots in here), emitting result rows as it goes.
+Stage 2 (:func:`trajectory_step`, and :class:`TrajectoryStage` over it) runs once per sequence,
+in frame order: it associates people across frames (track ids) and selects each person's answer
+per frame (for ``s-det``, the best verified hypothesis; the List Viterbi window slots in here),
+emitting :class:`~services.pipeline.records.PersonAnswer` records as it goes.
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,11 +24,23 @@ from services.geometry.camera import Rig
 from services.hypotheses import Library, generate_candidates
 from services.pipeline.config import PipelineConfig
 from services.pipeline.evaluate import match_people
-from services.pipeline.track import Tracker
-from services.preprocess import preprocess_chunk
-from services.verify import Measurer, Verified, VerifyConfig, observe, verify
+from services.pipeline.records import (
+    Candidates,
+    FrameObservation,
+    Hypotheses,
+    PersonAnswer,
+    PersonObservation,
+    Pose3D,
+    TrajectoryState,
+    ViewRecord,
+)
+from services.pipeline.track import associate
+from services.preprocess import Preprocessor
+from services.preprocess.results import FramePreprocess
+from services.verify import Measurer, VerifyConfig, gather_evidence, observations, verify
 
 ReadFrame = Callable[[str, int], NDArray[np.uint8]]
+GroundTruthFn = Callable[[int], Mapping[int, NDArray[np.float64]]]
 
 _MEASURERS: dict[VerifyConfig, Measurer] = {}
 
@@ -42,23 +55,79 @@ def _measurer(config: PipelineConfig) -> Measurer:
     return _MEASURERS[key]
 
 
-def _finite(values: NDArray[np.float64]) -> list[Any]:
-    return [None if not np.isfinite(v) else round(float(v), 4) for v in values]
+def _person_record(
+    fp: FramePreprocess,
+    person_id: int,
+    rig: Rig,
+    config: PipelineConfig,
+    candidates: Candidates,
+    hypotheses: Hypotheses,
+    evidence: object,
+) -> PersonObservation:
+    person = next(p for p in fp.people if p.id == person_id)
+    return PersonObservation(
+        id=int(person.id),
+        position=np.asarray(person.position, dtype=np.float64),
+        lower=np.asarray(person.lower, dtype=np.float64),
+        upper=np.asarray(person.upper, dtype=np.float64),
+        height_m=float(person.height_m),
+        n_voxels=int(person.n_voxels),
+        views=tuple(
+            ViewRecord(v.camera, tuple(int(x) for x in v.bbox), float(v.scale), bool(v.visible))  # type: ignore[arg-type]
+            for v in fp.views_of(person_id)
+        ),
+        candidates=candidates,
+        hypotheses=hypotheses,
+        evidence=evidence,  # type: ignore[arg-type]
+    )
 
 
-def verified_payload(v: Verified, keep: int) -> dict[str, Any]:
-    """The JSON form of a person's verified hypotheses (the best ``keep``)."""
-    n = min(len(v), keep)
-    return {
-        "poses": np.round(v.poses[:n], 6).tolist(),
-        "roots": np.round(v.roots[:n], 6).tolist(),
-        "log_likelihood": _finite(v.log_likelihood[:n]),
-        "shape_distance": _finite(v.shape_distance[:n]),
-        "cameras": [int(x) for x in v.cameras[:n]],
-        "part_log_likelihood": [_finite(row) for row in v.part_log_likelihood[:n]],
-        "candidate_rank": [int(x) for x in v.index[:n]],
-        "stats": {k: (round(float(x), 3) if isinstance(x, float) else x) for k, x in v.stats.items()},
-    }
+def detect_frame(
+    fp: FramePreprocess,
+    images: Mapping[str, NDArray[np.uint8]] | None,
+    rig: Rig,
+    config: PipelineConfig,
+    library: Library | None,
+) -> tuple[PersonObservation, ...]:
+    """Hypothesis generation and verification of one pre-processed frame's people.
+
+    With a ``library``, each person's candidates are generated, the best
+    ``config.verify.max_hypotheses`` are verified against the evidence :func:`gather_evidence`
+    keeps (``images`` give it colours), and the best ``config.keep_candidates`` candidates and
+    ``config.verify.keep`` verified hypotheses go into the record with the evidence. Without one,
+    the records hold the detections only.
+    """
+    if library is None:
+        return tuple(
+            _person_record(fp, p.id, rig, config, Candidates.empty(), Hypotheses.empty(), None) for p in fp.people
+        )
+    cands = generate_candidates(fp, rig, library, config.hypotheses)
+    measurer = _measurer(config)
+    m = config.verify.max_hypotheses
+    people = []
+    for person in fp.people:
+        evidence = gather_evidence(fp, person.id, rig, config.verify, dict(images) if images is not None else None)
+        kept, hyps = Candidates.empty(), Hypotheses.empty()
+        if person.id in cands:
+            c = cands[person.id]
+            n = min(len(c), config.keep_candidates)
+            kept = Candidates(
+                poses=np.ascontiguousarray(c.poses[:n], dtype=np.float64),
+                roots=np.ascontiguousarray(c.roots[:n], dtype=np.float64),
+                scores=np.ascontiguousarray(c.scores[:n], dtype=np.float64),
+                total=len(c),
+            )
+            v = verify(
+                observations(evidence, rig, config.verify),
+                c.poses[:m],
+                c.roots[:m],
+                config.likelihoods,
+                config.verify,
+                measurer,
+            )
+            hyps = Hypotheses.from_verified(v, config.verify.keep)
+        people.append(_person_record(fp, person.id, rig, config, kept, hyps, evidence))
+    return tuple(people)
 
 
 def detect_chunk(
@@ -69,177 +138,174 @@ def detect_chunk(
     config: PipelineConfig,
     backgrounds: Mapping[str, Sequence[NDArray[np.uint8]]] | None = None,
     library: Library | None = None,
-) -> list[dict[str, Any]]:
-    """Stage 1 for a contiguous chunk of frame indices.
+) -> list[FrameObservation]:
+    """Stage 1 for one chunk of frame indices (one of :func:`services.pipeline.config.job_chunks`).
 
-    Pre-processing, then (with a ``library``) single-view hypothesis generation and multi-view
-    verification of the best ``config.verify.max_hypotheses`` candidates: each person's best
-    ``config.keep_candidates`` candidates (poses, roots, matching scores) and best
-    ``config.verify.keep`` verified hypotheses (:func:`verified_payload`) go into the payload.
+    Each frame is pre-processed (the background model warmed up from the frames before the chunk),
+    then its people go through :func:`detect_frame` while the frame's images are at hand.
 
     Returns
     -------
-    list of dict, one per frame: ``frame_index``, ``payload`` (JSON-ready: ``people`` with
-    ``position``, ``lower``, ``upper``, ``height_m``, ``n_voxels``, ``views``, ``candidates`` and
-    ``hypotheses``;
-    ``timings_ms``), ``candidate_count`` and ``seconds`` (compute time of the frame).
+    list of FrameObservation
+        One per frame of the chunk, in order; ``seconds`` is the chunk's compute time per frame.
+
+    Raises
+    ------
+    ValueError
+        If ``library`` is given without the configuration naming one or the other way round, or the
+        chunk is not one of the job's chunks.
     """
     if (library is None) != (config.library is None):
         raise ValueError("detect_chunk needs the library exactly when the configuration names one")
+    frames = [int(i) for i in chunk]
+    if not frames:
+        return []
     start = time.perf_counter()
-    frames = preprocess_chunk(read_frame, rig, list(chunk), list(all_indices), config.preprocess, backgrounds)
-    candidates: list[dict[int, Any]] = []
-    verified: list[dict[int, Verified]] = []
-    if library is not None:
-        candidates = [generate_candidates(fp, rig, library, config.hypotheses) for fp in frames]
-        measurer = _measurer(config)
-        m = config.verify.max_hypotheses
-        for fp, cands in zip(frames, candidates, strict=True):
-            verified.append(
-                {
-                    pid: verify(
-                        observe(fp, pid, rig, config.verify),
-                        c.poses[:m],
-                        c.roots[:m],
-                        config.likelihoods,
-                        config.verify,
-                        measurer,
-                    )
-                    for pid, c in cands.items()
-                }
-            )
-    total = time.perf_counter() - start
-    rows = []
-    for k, fp in enumerate(frames):
-        people = []
-        counts = 0
-        for person in fp.people:
-            kept: dict[str, Any] = {"poses": [], "roots": [], "scores": []}
-            if candidates and person.id in candidates[k]:
-                c = candidates[k][person.id]
-                n = min(len(c), config.keep_candidates)
-                counts += len(c)
-                kept = {
-                    "poses": np.round(c.poses[:n], 6).tolist(),
-                    "roots": np.round(c.roots[:n], 6).tolist(),
-                    "scores": np.round(c.scores[:n], 6).tolist(),
-                    "total": len(c),
-                }
-            hyps: dict[str, Any] = {"poses": [], "roots": []}
-            if verified and person.id in verified[k]:
-                hyps = verified_payload(verified[k][person.id], config.verify.keep)
-            views = [
-                {
-                    "camera": v.camera,
-                    "bbox": [int(x) for x in v.bbox],
-                    "scale": float(v.scale),
-                    "visible": bool(v.visible),
-                }
-                for v in fp.views
-                if v.person == person.id
-            ]
-            people.append(
-                {
-                    "id": int(person.id),
-                    "position": [float(x) for x in person.position],
-                    "lower": [float(x) for x in person.lower],
-                    "upper": [float(x) for x in person.upper],
-                    "height_m": float(person.height_m),
-                    "n_voxels": int(person.n_voxels),
-                    "views": views,
-                    "candidates": kept,
-                    "hypotheses": hyps,
-                }
-            )
-        rows.append(
-            {
-                "frame_index": int(fp.index),
-                "payload": {"people": people, "timings_ms": {k: float(v) for k, v in fp.timings_ms.items()}},
-                "candidate_count": counts,
-                "seconds": total / max(len(frames), 1),
-            }
+    latest: dict[str, NDArray[np.uint8]] = {}
+
+    def reading(camera: str, index: int) -> NDArray[np.uint8]:
+        # the pre-processing reads each camera's frame once; keep it for the evidence's colours
+        image = read_frame(camera, index)
+        latest[camera] = image
+        return image
+
+    pre = Preprocessor(reading, rig, list(all_indices), config.preprocess, backgrounds)
+    out = []
+    for index in frames:
+        latest.clear()
+        fp = pre.process(index)
+        people = detect_frame(fp, latest if library is not None else None, rig, config, library)
+        out.append((fp, people))
+    per_frame = (time.perf_counter() - start) / len(frames)
+    return [
+        FrameObservation(
+            index=int(fp.index),
+            people=people,
+            timings_ms={k: float(v) for k, v in fp.timings_ms.items()},
+            seconds=per_frame,
         )
-    return rows
+        for fp, people in out
+    ]
+
+
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if np.isfinite(x) else None
+
+
+def trajectory_step(
+    state: TrajectoryState,
+    observation: FrameObservation,
+    config: PipelineConfig,
+    truth: Mapping[int, NDArray[np.float64]] | None = None,
+) -> tuple[TrajectoryState, list[PersonAnswer]]:
+    """Stage 2 for one frame: track ids for its people and each person's answer.
+
+    Parameters
+    ----------
+    state : TrajectoryState
+        After the previous frame (``TrajectoryState()`` before the first).
+    observation : FrameObservation
+        The next frame; frames must come in ascending order.
+    config : PipelineConfig
+    truth : mapping of true person id to (8, 3) float array, metres, optional
+        The frame's ground-truth joints, for the errors.
+
+    Returns
+    -------
+    state : TrajectoryState
+    answers : list of PersonAnswer
+        One per person, sorted by track id; ``seconds`` is this step's compute time per person.
+    """
+    index = int(observation.index)
+    if state.last_index is not None and index <= state.last_index:
+        raise ValueError(f"frames must come in ascending order: {index} after {state.last_index}")
+    start = time.perf_counter()
+    people = observation.people
+    roots = np.array([p.position for p in people], dtype=np.float64).reshape(-1, 3)
+    ids, next_id = associate(state.live(), roots, state.next_id, config.track.max_step_m)
+    # s-det: each person's best verified hypothesis
+    best = [(p.hypotheses.poses[0], p.hypotheses.roots[0]) if len(p.hypotheses) else None for p in people]
+    answer_roots = np.array(
+        [b[1] if b is not None else roots[k] for k, b in enumerate(best)], dtype=np.float64
+    ).reshape(-1, 3)
+    truth = dict(truth or {})
+    true_ids = sorted(truth)
+    true_roots = np.array([truth[t][0] for t in true_ids], dtype=np.float64).reshape(-1, 3)
+    matched = dict(match_people(answer_roots, true_roots))
+    answers = []
+    for k, person in enumerate(people):
+        b = best[k]
+        joints = None if b is None else np.asarray(forward_kinematics(b[0], b[1])[0], dtype=np.float64)
+        root_err = err = None
+        if k in matched:
+            truth_joints = truth[true_ids[matched[k]]]
+            root_err = float(np.linalg.norm(answer_roots[k] - true_roots[matched[k]]) * 100.0)
+            if joints is not None:
+                err = float(joint_distance(joints, truth_joints) * 100.0)
+        answers.append(
+            PersonAnswer(
+                frame_index=index,
+                person_id=int(ids[k]),
+                online=Pose3D(
+                    root=answer_roots[k].copy(),
+                    angles=None if b is None else np.asarray(b[0], dtype=np.float64).copy(),
+                    joints=joints,
+                    error_cm=err,
+                ),
+                smoothed=None,
+                root_error_cm=root_err,
+                log_likelihood=_finite_or_none(person.hypotheses.log_likelihood[0]) if b is not None else None,
+                candidate_count=int(person.candidates.total),
+                seconds=0.0,
+            )
+        )
+    seconds = (time.perf_counter() - start) / max(len(people), 1)
+    answers = [
+        PersonAnswer(
+            a.frame_index,
+            a.person_id,
+            a.online,
+            a.smoothed,
+            a.root_error_cm,
+            a.log_likelihood,
+            a.candidate_count,
+            seconds,
+        )
+        for a in answers
+    ]
+    new_state = TrajectoryState(
+        last_index=index,
+        next_id=int(next_id),
+        track_ids=np.asarray(ids, dtype=np.int64),
+        track_roots=roots.copy(),
+    )
+    return new_state, sorted(answers, key=lambda a: a.person_id)
 
 
 class TrajectoryStage:
-    """Stage 2: consumes stage-1 payloads in frame order and emits result rows.
+    """Stage 2 as a stateful consumer of frames: a thin wrapper over :func:`trajectory_step`.
 
     Parameters
     ----------
     config : PipelineConfig
     groundtruth : callable, optional
-        ``groundtruth(index) -> {person id: (8, 3) array}`` for errors; None without ground truth.
+        ``groundtruth(index) -> {true person id: (8, 3) array}`` for errors; None without ground truth.
+    state : TrajectoryState, optional
+        Where to resume (default: before the first frame).
     """
 
     def __init__(
         self,
         config: PipelineConfig,
-        groundtruth: Callable[[int], Mapping[int, NDArray[np.float64]]] | None = None,
+        groundtruth: GroundTruthFn | None = None,
+        state: TrajectoryState | None = None,
     ) -> None:
         self.config = config
         self.groundtruth = groundtruth
-        self.tracker = Tracker(config.track.max_step_m)
-        self.last_index: int | None = None
+        self.state = state if state is not None else TrajectoryState()
 
-    def step(self, frame_index: int, payload: Mapping[str, Any]) -> list[dict[str, Any]]:
-        """Result rows of one frame (one per person); frames must come in ascending order.
-
-        Each row's ``seconds`` is this stage's compute time for that person.
-        """
-        if self.last_index is not None and frame_index <= self.last_index:
-            raise ValueError(f"frames must come in ascending order: {frame_index} after {self.last_index}")
-        self.last_index = frame_index
-        start = time.perf_counter()
-        people = list(payload.get("people", []))
-        roots = np.array([p["position"] for p in people], dtype=np.float64).reshape(-1, 3)
-        ids = self.tracker.step(roots)
-        # s-det: each person's best verified hypothesis
-        answers: list[tuple[NDArray[np.float64], NDArray[np.float64]] | None] = []
-        scores: list[float | None] = []
-        for p in people:
-            cand = p.get("hypotheses") or {}
-            ll = cand.get("log_likelihood") or [None]
-            scores.append(ll[0] if cand.get("poses") else None)
-            if cand.get("poses"):
-                answers.append(
-                    (np.asarray(cand["poses"][0], dtype=np.float64), np.asarray(cand["roots"][0], dtype=np.float64))
-                )
-            else:
-                answers.append(None)
-        answer_roots = np.array(
-            [a[1] if a is not None else roots[k] for k, a in enumerate(answers)], dtype=np.float64
-        ).reshape(-1, 3)
-        truth = dict(self.groundtruth(frame_index)) if self.groundtruth is not None else {}
-        true_ids = sorted(truth)
-        true_roots = np.array([truth[t][0] for t in true_ids], dtype=np.float64).reshape(-1, 3)
-        matched = dict(match_people(answer_roots, true_roots))
-        rows = []
-        for k, person in enumerate(people):
-            answer = answers[k]
-            joints = None if answer is None else forward_kinematics(answer[0], answer[1])[0]
-            root_err = err = None
-            if k in matched:
-                truth_joints = truth[true_ids[matched[k]]]
-                root_err = float(np.linalg.norm(answer_roots[k] - true_roots[matched[k]]) * 100.0)
-                if joints is not None:
-                    err = float(joint_distance(joints, truth_joints) * 100.0)
-            rows.append(
-                {
-                    "frame_index": int(frame_index),
-                    "person_id": int(ids[k]),
-                    "root": [float(x) for x in answer_roots[k]],
-                    "angles": None if answer is None else [float(x) for x in answer[0]],
-                    "joints": None if joints is None else np.asarray(joints).tolist(),
-                    "error_cm": err,
-                    "root_error_cm": root_err,
-                    "smoothed_root": None,
-                    "smoothed_angles": None,
-                    "smoothed_joints": None,
-                    "smoothed_error_cm": None,
-                    "log_likelihood": scores[k],
-                    "candidate_count": int((person.get("candidates") or {}).get("total", 0)),
-                    "seconds": (time.perf_counter() - start) / max(len(people), 1),
-                }
-            )
-        return sorted(rows, key=lambda r: r["person_id"])
+    def step(self, observation: FrameObservation) -> list[PersonAnswer]:
+        """The answers of the next frame (one per person, by track id)."""
+        truth = self.groundtruth(observation.index) if self.groundtruth is not None else None
+        self.state, answers = trajectory_step(self.state, observation, self.config, truth)
+        return answers

@@ -8,8 +8,11 @@ regions of interest, improved masks and edges are in the full image.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from services.validation import check_fields, from_mapping, to_mapping
+from services.validation import need as check
 
 SCALE_MODES = ("pixels_per_metre", "height")
 
@@ -181,7 +184,10 @@ class PreprocessConfig:
     Chunking
     --------
     chunk_frames : int
-        The pipeline cuts a sequence into chunks of this many frames (:func:`chunk_bounds`).
+        The job's one chunk size (``posetrellis run --chunk-size``, the API's ``chunk_size``): the
+        pipeline cuts a sequence into chunks of this many frames (:func:`chunk_bounds`), one per-frame
+        task each, and the background model is warmed up per chunk, so the same chunking gives the
+        same result on one worker or many.
     """
 
     # background model
@@ -262,33 +268,17 @@ class PreprocessConfig:
     edge_band_px: int = 6
     min_visible_fraction: float = 0.5
     # chunking
-    chunk_frames: int = 100
+    chunk_frames: int = 25
+
+    _config_prefix: ClassVar[str] = "preprocess"
 
     def __post_init__(self) -> None:
-        if self.grid_bounds is not None:
-            object.__setattr__(self, "grid_bounds", tuple(float(x) for x in self.grid_bounds))
-        object.__setattr__(self, "grid_z_range_m", tuple(float(x) for x in self.grid_z_range_m))
-        object.__setattr__(self, "torso_slab_m", tuple(float(x) for x in self.torso_slab_m))
-        object.__setattr__(self, "coverage_heights_m", tuple(float(x) for x in self.coverage_heights_m))
-        for f in fields(self):
-            value = getattr(self, f.name)
-            kind = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-            if kind == "bool":
-                if not isinstance(value, bool):
-                    raise ValueError(f"PreprocessConfig.{f.name} must be true or false, got {value!r}")
-            elif kind == "int":
-                if isinstance(value, bool) or not isinstance(value, int):
-                    raise ValueError(f"PreprocessConfig.{f.name} must be an integer, got {value!r}")
-            elif kind == "float":
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                    raise ValueError(f"PreprocessConfig.{f.name} must be a finite number, got {value!r}")
-                object.__setattr__(self, f.name, float(value))
+        check_fields(self)
         self._check()
 
     def _check(self) -> None:
         def need(ok: bool, name: str, expected: str) -> None:
-            if not ok:
-                raise ValueError(f"PreprocessConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+            check(self, ok, name, expected)
 
         need(0 < self.bgs_scale <= 1, "bgs_scale", "in (0, 1]")
         need(self.mog2_history >= 1, "mog2_history", ">= 1")
@@ -407,11 +397,7 @@ class PreprocessConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dictionary of every parameter (tuples become lists)."""
-        d = asdict(self)
-        for key in ("grid_bounds", "grid_z_range_m", "torso_slab_m", "coverage_heights_m"):
-            if d[key] is not None:
-                d[key] = list(d[key])
-        return d
+        return to_mapping(self)
 
     @classmethod
     def from_dict(cls, d: Any) -> PreprocessConfig:
@@ -422,16 +408,4 @@ class PreprocessConfig:
         ValueError
             On an unknown key or an invalid value, naming it.
         """
-        if not isinstance(d, dict):
-            raise ValueError(f"a preprocess configuration must be a JSON object, got {type(d).__name__}")
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - known)
-        if unknown:
-            raise ValueError(f"unknown preprocess parameter(s): {', '.join(unknown)}")
-        kwargs = dict(d)
-        for key in ("grid_bounds", "grid_z_range_m", "torso_slab_m", "coverage_heights_m"):
-            if kwargs.get(key) is not None:
-                if not isinstance(kwargs[key], (list, tuple)):
-                    raise ValueError(f"PreprocessConfig.{key} must be a list of numbers, got {kwargs[key]!r}")
-                kwargs[key] = tuple(kwargs[key])
-        return cls(**kwargs)
+        return from_mapping(cls, d)

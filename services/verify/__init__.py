@@ -1,13 +1,15 @@
 """Multi-view hypothesis verification (paper section 3.5): shape and texture likelihoods, gamma fits,
 hypothesis clustering.
 
-Entry points: :func:`verify` (rank a person's hypotheses), :func:`observe` (a frame's evidence about a
-person), :class:`Measurer` (renders and measures), :class:`Likelihoods` and :func:`fit_gamma` (the fitted
-distributions), :class:`VerifyConfig`. See the README section "Hypothesis verification".
+Entry points: :func:`verify` (rank a person's hypotheses), :func:`gather_evidence` and
+:func:`observations` (a frame's evidence about a person, kept for the later stages),
+:class:`Measurer` (renders and measures), :class:`Likelihoods` and :func:`fit_gamma` (the fitted
+distributions), :class:`VerifyConfig`. See docs/verify.md.
 """
 
 from services.verify.cluster import leader_clusters
 from services.verify.config import VerifyConfig
+from services.verify.evidence import PersonEvidence, ViewEvidence, gather_evidence, observations, observe
 from services.verify.gamma import Gamma, fit_gamma
 from services.verify.likelihood import Likelihoods
 from services.verify.measures import (
@@ -18,7 +20,6 @@ from services.verify.measures import (
     ViewObservation,
     acquire_texture,
     normalised_rgb,
-    observe,
     texture_distance,
 )
 from services.verify.verify import Verified, score, verify
@@ -29,14 +30,18 @@ __all__ = [
     "Gamma",
     "Likelihoods",
     "Measurer",
+    "PersonEvidence",
     "TextureModel",
     "Verified",
     "VerifyConfig",
+    "ViewEvidence",
     "ViewObservation",
     "acquire_texture",
     "fit_gamma",
+    "gather_evidence",
     "leader_clusters",
     "normalised_rgb",
+    "observations",
     "observe",
     "score",
     "texture_distance",

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, fields
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from services.validation import check_fields, from_mapping, to_mapping
+from services.validation import need as check
 
 
 @dataclass(frozen=True)
@@ -56,40 +59,27 @@ class VerifyConfig:
     back_weight: float = 0.5
     hip_drop_m: float = 0.3
 
+    _config_prefix: ClassVar[str] = "verify"
+
     def __post_init__(self) -> None:
-        for name in ("max_hypotheses", "keep"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise ValueError(f"verify.{name} must be a positive integer, got {v!r}")
-        if not self.dt_cap_px > 0:
-            raise ValueError(f"verify.dt_cap_px must be positive, got {self.dt_cap_px!r}")
-        if not 0 <= self.window_pad <= 2:
-            raise ValueError(f"verify.window_pad must be between 0 and 2, got {self.window_pad!r}")
-        mesh = tuple(self.mesh)
-        if len(mesh) != 2 or any(not isinstance(m, int) or m < 3 for m in mesh):
-            raise ValueError(f"verify.mesh must be two integers of at least 3, got {self.mesh!r}")
-        object.__setattr__(self, "mesh", mesh)
-        if not 0 <= self.back_weight <= 1:
-            raise ValueError(f"verify.back_weight must be between 0 and 1, got {self.back_weight!r}")
-        if not self.cluster_radius_m > 0:
-            raise ValueError(f"verify.cluster_radius_m must be positive, got {self.cluster_radius_m!r}")
-        if self.expand_margin is not None and not self.expand_margin >= 0:
-            raise ValueError(f"verify.expand_margin must be non-negative or null, got {self.expand_margin!r}")
+        check_fields(self)
+
+        def need(ok: bool, name: str, expected: str) -> None:
+            check(self, ok, name, expected)
+
+        need(self.max_hypotheses >= 1, "max_hypotheses", "a positive integer")
+        need(self.keep >= 1, "keep", "a positive integer")
+        need(self.dt_cap_px > 0, "dt_cap_px", "positive")
+        need(0 <= self.window_pad <= 2, "window_pad", "between 0 and 2")
+        need(all(m >= 3 for m in self.mesh), "mesh", "two integers of at least 3")
+        need(0 <= self.back_weight <= 1, "back_weight", "between 0 and 1")
+        need(self.cluster_radius_m > 0, "cluster_radius_m", "positive")
+        need(self.expand_margin is None or self.expand_margin >= 0, "expand_margin", "non-negative or null")
+        need(self.hip_drop_m >= 0, "hip_drop_m", ">= 0")
 
     def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["mesh"] = list(self.mesh)
-        return d
+        return to_mapping(self)
 
     @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> VerifyConfig:
-        known = {f.name for f in fields(cls)}
-        unknown = set(d) - known
-        if unknown:
-            raise ValueError(
-                f"unknown verify parameters: {', '.join(sorted(unknown))}; expected {', '.join(sorted(known))}"
-            )
-        d = dict(d)
-        if "mesh" in d:
-            d["mesh"] = tuple(d["mesh"])
-        return cls(**d)
+    def from_dict(cls, d: Any) -> VerifyConfig:
+        return from_mapping(cls, d)

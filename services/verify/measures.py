@@ -24,8 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.body.model import DEFAULT_BODY, PART_GROUPS, PART_NAMES, BodyMesh, BodyModel, body_mesh, posed_vertices
-from services.geometry.camera import Camera, Rig
-from services.preprocess.results import FramePreprocess
+from services.geometry.camera import Camera
 from services.render.model import silhouette_edges
 from services.render.raster import rasterize, rasterize_faces
 from services.verify.config import VerifyConfig
@@ -81,70 +80,6 @@ def normalised_rgb(image: NDArray[np.uint8]) -> NDArray[np.float32]:
         raise ValueError(f"expected an (H, W, 3) colour image, got shape {a.shape}")
     luminance = float(a.sum(axis=2).mean())
     out: NDArray[np.float32] = a / max(luminance, 1e-6)
-    return out
-
-
-def observe(
-    frame: FramePreprocess,
-    person: int,
-    rig: Rig,
-    config: VerifyConfig,
-    images: dict[str, NDArray[np.uint8]] | None = None,
-) -> list[ViewObservation]:
-    """The observations of one person in one pre-processed frame, one per camera that sees them.
-
-    Parameters
-    ----------
-    frame : FramePreprocess
-    person : int
-        ``PersonDetection.id``.
-    rig : Rig
-    config : VerifyConfig
-    images : dict of camera name to (H, W, 3) uint8 array, optional
-        The frame's images, for the texture distance.
-    """
-    ids = [p.id for p in frame.people]
-    if person not in ids:
-        raise ValueError(f"frame {frame.index} has no person {person}; it has {ids}")
-    out = []
-    for view in frame.views_of(person):
-        u0, v0, w, h = view.bbox
-        if not view.visible or w == 0 or h == 0 or not view.edges.any():
-            continue
-        k = rig.names.index(view.camera)
-        cam = rig.cameras[k]
-        pu, pv = int(np.rint(w * config.window_pad)), int(np.rint(h * config.window_pad))
-        a0, b0 = max(u0 - pu, 0), max(v0 - pv, 0)
-        a1, b1 = min(u0 + w + pu, cam.width), min(v0 + h + pv, cam.height)
-        edges = np.zeros((b1 - b0, a1 - a0), dtype=np.uint8)
-        edges[v0 - b0 : v0 - b0 + h, u0 - a0 : u0 - a0 + w] = view.edges
-        dt = cv2.distanceTransform(np.where(edges > 0, 0, 255).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-        cap = config.dt_cap_px / max(float(view.scale), 1e-9)
-        contour = None
-        if config.back_weight > 0:
-            mask = np.zeros_like(edges, dtype=bool)
-            mask[v0 - b0 : v0 - b0 + h, u0 - a0 : u0 - a0 + w] = view.mask
-            person_root = frame.people[ids.index(person)].position
-            hip = cam.project(person_root - [0.0, 0.0, config.hip_drop_m])[0]
-            rows, cols = np.nonzero(silhouette_edges(mask))
-            above = rows + b0 < hip[1]
-            contour = np.stack([rows[above], cols[above]], axis=1).astype(np.int64)
-            contour = np.ascontiguousarray(contour[:: max(1, -(-len(contour) // MAX_CONTOUR_POINTS))])
-        image = None
-        if images is not None and view.camera in images:
-            image = np.ascontiguousarray(normalised_rgb(images[view.camera])[b0:b1, a0:a1])
-        out.append(
-            ViewObservation(
-                camera_index=k,
-                camera=cam,
-                window=(a0, b0, a1 - a0, b1 - b0),
-                distance=np.minimum(dt, cap).astype(np.float32),
-                scale=float(view.scale),
-                cap=float(cap),
-                image=image,
-                contour=contour,
-            )
-        )
     return out
 
 

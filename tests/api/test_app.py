@@ -6,9 +6,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from api.app import create_app
-from services.jobs.service import upgrade_database
 from services.persistence import repositories as repo
 from services.persistence.db import transaction
+from services.persistence.schema import upgrade_database
 from services.settings import Settings
 from tests.helpers.scenes import write_scene
 

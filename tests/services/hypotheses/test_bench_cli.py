@@ -41,5 +41,5 @@ def test_bench_user_errors(micro_lib, tmp_path):
         _run(["--library", str(micro_lib)])
     with pytest.raises(CliError, match="holds no sequence"):
         _run(["--data", str(tmp_path), "--library", str(micro_lib)])
-    with pytest.raises(ValueError, match="unknown hypothesis parameter"):
+    with pytest.raises(ValueError, match="unknown hypotheses parameter"):
         _run(["--synthetic", "1", "--library", str(micro_lib), "--set", "nbest=3"])

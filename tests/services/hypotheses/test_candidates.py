@@ -22,7 +22,7 @@ def test_config_round_trip_and_errors():
         HypothesisConfig(n_best=0)
     with pytest.raises(ValueError, match="scale_source must be one of preprocess, geometry"):
         HypothesisConfig(scale_source="guess")
-    with pytest.raises(ValueError, match="unknown hypothesis parameter"):
+    with pytest.raises(ValueError, match="unknown hypotheses parameter"):
         HypothesisConfig.from_dict({"n_bset": 3})
     with pytest.raises(ValueError, match="must be an integer"):
         HypothesisConfig(n_best=2.5)  # type: ignore[arg-type]

@@ -7,20 +7,21 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import pytest
 
 from services.io.sequence import open_sequence
-from services.jobs import service
+from services.jobs import status as job_status
+from services.jobs import submit
 from services.jobs.queue import client
 from services.persistence import repositories as repo
 from services.persistence.db import dispose_engines, transaction
-from services.pipeline.config import PipelineConfig
+from services.persistence.schema import upgrade_database
+from services.persistence.storage import store_sequence
+from services.pipeline.config import PipelineConfig, job_config
 from services.pipeline.run import run_direct
-from services.preprocess.config import PreprocessConfig
 from services.settings import Settings
 from tests.helpers.scenes import write_scene
 from tests.helpers.servers import REDIS_URL, fresh_pg_database, require_redis
@@ -31,8 +32,7 @@ FRAMES = 12
 
 def cheap_config(chunk_size: int = 2) -> PipelineConfig:
     """A cheap configuration: short warm-up, so that many small chunks stay fast."""
-    pre = replace(PreprocessConfig(), warmup_frames=3, seed_median_frames=6)
-    return PipelineConfig(name="s-det", chunk_size=chunk_size, preprocess=pre)
+    return job_config("s-det", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}, chunk_size=chunk_size)
 
 
 def comparable(doc: dict[str, Any]) -> dict[str, Any]:
@@ -120,14 +120,20 @@ class Deployment:
         return "\n".join(p.read_text(errors="replace")[-4000:] for p in sorted(self.log_dir.glob("worker*.log")))
 
     def submit(self, sequence: Path, config: PipelineConfig) -> int:
-        service.upgrade_database(self.settings.database_url)
-        job_id = service.submit(self.settings, sequence, config)
-        service.enqueue(self.settings, self.app, job_id)
-        return job_id
+        upgrade_database(self.settings.database_url)
+        stored = store_sequence(sequence, self.settings.sequences_dir)
+        with transaction(self.settings.database_url) as s:
+            job_id = submit.create_job(s, submit.record_sequence(s, stored).id, config).id
+            submit.enqueue(s, self.app, job_id)
+        return int(job_id)
+
+    def result(self, job_id: int) -> dict[str, Any]:
+        with transaction(self.settings.database_url) as s:
+            return job_status.job_result(s, job_id)
 
     def wait(self, job_id: int, timeout: float = 240) -> dict[str, Any]:
         try:
-            return service.wait(self.settings, self.app, job_id, poll=0.3, timeout=timeout)
+            return job_status.wait(self.settings, self.app, job_id, poll=0.3, timeout=timeout)
         except TimeoutError as exc:
             raise AssertionError(f"{exc}\n{self.logs()}") from None
 
@@ -136,7 +142,8 @@ class Deployment:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
             try:
-                st = service.job_status(self.settings, job_id)
+                with transaction(self.settings.database_url) as s:
+                    st = job_status.job_status(s, job_id)
             except Exception:  # the database may be restarting
                 dispose_engines()
                 time.sleep(0.3)
@@ -161,16 +168,6 @@ def direct(scene: Path) -> dict[str, Any]:
     """The reference: both stages called directly, without queue or database."""
     with open_sequence(scene) as seq:
         return run_direct(seq, cheap_config())
-
-
-@pytest.fixture(scope="session")
-def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The tiny exemplar library, built once and saved (workers load it from disk)."""
-    from services.hypotheses import build_library, preset
-
-    path = tmp_path_factory.mktemp("lib") / "tiny.ptlib"
-    build_library(preset("tiny"), path, workers=1, progress=False)
-    return path
 
 
 @pytest.fixture

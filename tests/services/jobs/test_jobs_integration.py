@@ -12,13 +12,13 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import replace
 
 import pytest
 
 from services.io.sequence import open_sequence
-from services.jobs import service
-from services.pipeline.config import PipelineConfig
+from services.jobs.configure import library_ref
+from services.jobs.status import JobNotDone
+from services.pipeline.config import job_config
 from services.pipeline.run import run_direct
 from tests.helpers.scenes import write_scene
 from tests.helpers.servers import restart_postgres, restart_redis
@@ -35,7 +35,7 @@ def test_two_workers_give_the_direct_result(redis_pg, scene, direct):
     assert status["status"] == "done", status["error"]
     assert status["frames_detected"] == status["frames_tracked"] == FRAMES
     assert status["progress"] == {"detect": 1.0, "trajectory": 1.0}
-    doc = service.job_result(redis_pg.settings, job_id)
+    doc = redis_pg.result(job_id)
     assert comparable(doc) == comparable(direct)
     assert len({c.worker for c in redis_pg.chunks(job_id)}) >= 1
     assert doc["summary"]["root_evaluated_person_frames"] > 0
@@ -45,7 +45,12 @@ def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, sc
     from services.hypotheses import load_library
 
     lib = load_library(tiny_library_path)
-    config = replace(cheap_config(chunk_size=6), library=str(tiny_library_path), library_hash=lib.content_hash)
+    config = job_config(
+        "s-det",
+        {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}},
+        chunk_size=6,
+        library=library_ref(tiny_library_path),
+    )
     assert config.stages == ("preprocess", "hypotheses", "verify", "track")
     with open_sequence(scene) as seq:
         reference = run_direct(seq, config, library=lib)
@@ -54,7 +59,7 @@ def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, sc
     job_id = redis_pg.submit(scene, config)
     status = redis_pg.wait(job_id)
     assert status["status"] == "done", status["error"]
-    doc = service.job_result(redis_pg.settings, job_id)
+    doc = redis_pg.result(job_id)
     assert comparable(doc) == comparable(reference)
     people = [p for f in doc["frames"] for p in f["people"]]
     assert all(p["joints"] is not None and len(p["angles"]) == 13 and p["candidates"] > 0 for p in people)
@@ -85,7 +90,7 @@ def test_a_worker_killed_mid_task_loses_nothing(redis_pg, scene, direct):
     assert status["status"] == "done", status["error"]
     killed = next(c for c in redis_pg.chunks(job_id) if c.chunk == victim[0])
     assert killed.status == "done" and killed.attempts >= 2
-    assert comparable(service.job_result(redis_pg.settings, job_id)) == comparable(direct)
+    assert comparable(redis_pg.result(job_id)) == comparable(direct)
 
 
 def test_a_redis_restart_delays_but_does_not_break_a_job(redis_pg, scene, direct):
@@ -99,7 +104,7 @@ def test_a_redis_restart_delays_but_does_not_break_a_job(redis_pg, scene, direct
     restart_redis()  # every queued message is gone: the beat's reconcile task must send them again
     status = redis_pg.poll(job_id)
     assert status["status"] == "done", status["error"]
-    assert comparable(service.job_result(redis_pg.settings, job_id)) == comparable(direct)
+    assert comparable(redis_pg.result(job_id)) == comparable(direct)
 
 
 def test_a_database_restart_delays_but_does_not_break_a_job(redis_pg, scene, direct):
@@ -112,7 +117,7 @@ def test_a_database_restart_delays_but_does_not_break_a_job(redis_pg, scene, dir
     restart_postgres()
     status = redis_pg.wait(job_id)
     assert status["status"] == "done", status["error"]
-    assert comparable(service.job_result(redis_pg.settings, job_id)) == comparable(direct)
+    assert comparable(redis_pg.result(job_id)) == comparable(direct)
 
 
 def test_a_frame_that_fails_for_good_fails_the_job_with_the_reason(redis_pg, tmp_path):
@@ -122,8 +127,8 @@ def test_a_frame_that_fails_for_good_fails_the_job_with_the_reason(redis_pg, tmp
     status = redis_pg.wait(job_id, timeout=120)
     assert status["status"] == "failed"
     assert status["error"].startswith("chunk ") and "000004.png" in status["error"], status["error"]
-    with pytest.raises(RuntimeError, match="is failed, not done"):
-        service.job_result(redis_pg.settings, job_id)
+    with pytest.raises(JobNotDone, match="is failed, not done"):
+        redis_pg.result(job_id)
 
 
 def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
@@ -153,10 +158,10 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     assert done.returncode == 0, done.stderr[-3000:]
     assert "result written to" in done.stdout
     doc = json.loads(out.read_text())
-    assert doc["config"]["chunk_size"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
+    assert doc["config"]["preprocess"]["chunk_frames"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
     assert (tmp_path / "home" / "posetrellis.db").exists() and (tmp_path / "home" / "broker.db").exists()
     with open_sequence(scene) as seq:
-        reference = run_direct(seq, PipelineConfig(name="s-det", chunk_size=10))
+        reference = run_direct(seq, job_config("s-det", chunk_size=10))
     assert comparable(doc) == comparable(reference)
 
 

@@ -4,8 +4,8 @@ from alembic.autogenerate import compare_metadata
 from alembic.migration import MigrationContext
 from sqlalchemy import create_engine, inspect
 
-from services.jobs.service import alembic_config
 from services.persistence.models import Base
+from services.persistence.schema import alembic_config
 from tests.helpers.servers import fresh_pg_database
 
 TABLES = {

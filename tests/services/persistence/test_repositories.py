@@ -1,14 +1,16 @@
 from datetime import timedelta
 from pathlib import Path
 
+import numpy as np
 import pytest
 from sqlalchemy import select
 
-from services.jobs.service import upgrade_database
 from services.persistence import repositories as repo
 from services.persistence.db import transaction
 from services.persistence.models import ApiToken, FrameResult, Job
+from services.persistence.schema import upgrade_database
 from services.persistence.storage import StoredSequence
+from services.pipeline.records import FrameObservation, PersonAnswer, Pose3D
 from tests.helpers.servers import fresh_pg_database
 
 
@@ -25,7 +27,11 @@ def db_url(request, tmp_path):
 
 
 def stored(h="a" * 64):
-    return StoredSequence(h, Path("/nonexistent") / h, "seq", ["c0", "c1"], 20, 20.0, True, 123)
+    return StoredSequence(h, Path("/nonexistent") / h, "seq", ["c0", "c1"], 20, tuple(range(20)), 20.0, True, 123)
+
+
+def empty_frames(lo, hi):
+    return [FrameObservation(index=i, people=(), timings_ms={}, seconds=0.0) for i in range(lo, hi)]
 
 
 def make_job(s, chunks=((0, 9), (10, 19))):
@@ -45,24 +51,62 @@ def test_sequences_are_deduplicated_by_content(db_url):
 def test_results_are_upserted_by_job_frame_and_person(db_url):
     with transaction(db_url) as s:
         job = make_job(s)
-        row = {
-            "frame_index": 3,
-            "person_id": 0,
-            "root": [0, 0, 1],
-            "error_cm": 5.0,
-            "candidate_count": 2,
-            "seconds": 0.1,
-        }
-        repo.upsert_results(s, job.id, [row, dict(row, person_id=1)])
+        repo.upsert_answers(s, job.id, [answer(0, [0, 0, 1], 5.0), answer(1, [0, 0, 1], 5.0)])
     with transaction(db_url) as s:
-        repo.upsert_results(s, job.id, [dict(row, error_cm=7.5, root=[1, 1, 1])])
+        repo.upsert_answers(s, job.id, [answer(0, [1, 1, 1], 7.5)])
     with transaction(db_url) as s:
-        rows = repo.results(s, job.id)
-        assert [(r.frame_index, r.person_id, r.error_cm, r.root) for r in rows] == [
-            (3, 0, 7.5, [1, 1, 1]),
-            (3, 1, 5.0, [0, 0, 1]),
+        rows = repo.answers(s, job.id)
+        assert [(a.frame_index, a.person_id, a.online.error_cm, a.online.root.tolist()) for a in rows] == [
+            (3, 0, 7.5, [1.0, 1.0, 1.0]),
+            (3, 1, 5.0, [0.0, 0.0, 1.0]),
         ]
         assert s.scalar(select(FrameResult.id).where(FrameResult.person_id == 1)) is not None
+
+
+def answer(person, root, error, frame=3, smoothed=None):
+    return PersonAnswer(
+        frame_index=frame,
+        person_id=person,
+        online=Pose3D(np.asarray(root, dtype=float), None, None, error),
+        smoothed=smoothed,
+        root_error_cm=1.0,
+        log_likelihood=None,
+        candidate_count=2,
+        seconds=0.1,
+    )
+
+
+def test_answers_round_trip_through_their_rows(db_url):
+    rng = np.random.default_rng(0)
+    full = PersonAnswer(
+        frame_index=7,
+        person_id=2,
+        online=Pose3D(rng.normal(size=3), rng.normal(size=13), rng.normal(size=(8, 3)), 12.25),
+        smoothed=Pose3D(rng.normal(size=3), rng.normal(size=13), rng.normal(size=(8, 3)), 3.5),
+        root_error_cm=4.0,
+        log_likelihood=-12.5,
+        candidate_count=301,
+        seconds=0.25,
+    )
+    bare = answer(0, [0.1, 0.2, 1.1], None, frame=8)
+    with transaction(db_url) as s:
+        job = make_job(s)
+        repo.upsert_answers(s, job.id, [full, bare])
+    with transaction(db_url) as s:
+        a, b = repo.answers(s, job.id)
+    for x, y in ((a.online, full.online), (a.smoothed, full.smoothed)):
+        assert np.array_equal(x.root, y.root) and np.array_equal(x.angles, y.angles)
+        assert np.array_equal(x.joints, y.joints) and x.error_cm == y.error_cm
+    assert (a.frame_index, a.person_id, a.root_error_cm, a.log_likelihood, a.candidate_count, a.seconds) == (
+        7,
+        2,
+        4.0,
+        -12.5,
+        301,
+        0.25,
+    )
+    assert b.smoothed is None and b.online.angles is None and b.online.joints is None and b.online.error_cm is None
+    assert b.online.root.tolist() == [0.1, 0.2, 1.1]
 
 
 def test_the_last_chunk_triggers_the_trajectory_exactly_once(db_url):
@@ -71,19 +115,13 @@ def test_the_last_chunk_triggers_the_trajectory_exactly_once(db_url):
         job_id = job.id
     with transaction(db_url) as s:
         assert repo.start_chunk(s, job_id, 0, "w1") is not None
-        repo.upsert_observations(
-            s,
-            job_id,
-            [{"frame_index": i, "payload": {"people": []}, "candidate_count": 0, "seconds": 0.0} for i in range(10)],
-        )
+        repo.upsert_observations(s, job_id, empty_frames(0, 10))
         assert repo.finish_chunk(s, job_id, 0, 1.0) is False
         assert s.get(Job, job_id).status == "running"
     with transaction(db_url) as s:
         assert repo.finish_chunk(s, job_id, 0, 1.0) is False  # a duplicate delivery
         assert repo.start_chunk(s, job_id, 0, "w2") is None  # done chunks are not redone
-        repo.upsert_observations(
-            s, job_id, [{"frame_index": i, "payload": {}, "candidate_count": 0, "seconds": 0.0} for i in range(10, 20)]
-        )
+        repo.upsert_observations(s, job_id, empty_frames(10, 20))
         assert repo.finish_chunk(s, job_id, 1, 1.0) is True
     with transaction(db_url) as s:
         assert repo.finish_chunk(s, job_id, 1, 1.0) is False
@@ -97,9 +135,6 @@ def test_two_chunks_finishing_at_once_count_every_frame():
     import threading
     import time
 
-    def observations(lo, hi):
-        return [{"frame_index": i, "payload": {}, "candidate_count": 0, "seconds": 0.0} for i in range(lo, hi)]
-
     with fresh_pg_database() as url:
         upgrade_database(url)
         with transaction(url) as s:
@@ -108,11 +143,11 @@ def test_two_chunks_finishing_at_once_count_every_frame():
 
         def second() -> None:
             with transaction(url) as s:
-                repo.upsert_observations(s, job_id, observations(10, 20))
+                repo.upsert_observations(s, job_id, empty_frames(10, 20))
                 results["second"] = repo.finish_chunk(s, job_id, 1, 1.0)
 
         with transaction(url) as s:
-            repo.upsert_observations(s, job_id, observations(0, 10))
+            repo.upsert_observations(s, job_id, empty_frames(0, 10))
             results["first"] = repo.finish_chunk(s, job_id, 0, 1.0)
             other = threading.Thread(target=second)
             other.start()

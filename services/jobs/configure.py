@@ -1,0 +1,60 @@
+"""A job's configuration from what a user names: the configuration, overrides, files.
+
+:func:`services.pipeline.config.job_config` builds the configuration from defaults and overrides
+(pure); this module reads the files a user points at (the exemplar library, to record its content
+hash; a likelihoods fit) and calls it. The CLI and the API both come through here.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from services.io.likelihoods import read_likelihoods
+from services.pipeline.config import LibraryRef, PipelineConfig, job_config
+
+
+def library_ref(path: str | os.PathLike[str]) -> LibraryRef:
+    """The reference a job stores for a library folder: its absolute path and content hash.
+
+    Raises
+    ------
+    FormatError, OSError
+        If the folder is not a readable library.
+    """
+    from services.hypotheses import load_library
+
+    lib = load_library(path)
+    return LibraryRef(str(Path(path).resolve()), lib.content_hash)
+
+
+def resolve_config(
+    name: str,
+    overrides: Mapping[str, Any] | None = None,
+    *,
+    seed: int | None = None,
+    chunk_size: int | None = None,
+    library: str | os.PathLike[str] | None = None,
+    likelihoods: str | os.PathLike[str] | None = None,
+) -> PipelineConfig:
+    """:func:`~services.pipeline.config.job_config` with the library and likelihoods read from their files.
+
+    Raises
+    ------
+    ValueError
+        On an invalid configuration (naming the field) or a configuration whose stages are missing.
+    FormatError, OSError
+        On an unreadable library or likelihoods file.
+    """
+    config = job_config(
+        name,
+        overrides,
+        seed=seed,
+        chunk_size=chunk_size,
+        library=None if library is None else library_ref(library),
+        likelihoods=None if likelihoods is None else read_likelihoods(likelihoods),
+    )
+    config.check_available()
+    return config

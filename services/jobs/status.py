@@ -1,0 +1,129 @@
+"""Reading jobs: status and progress, the result document, and waiting for a job to finish."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+from celery import Celery
+from sqlalchemy.exc import OperationalError
+from sqlalchemy.orm import Session
+
+from services.jobs.recovery import reconcile
+from services.persistence import repositories as repo
+from services.persistence.db import dispose_engines, transaction
+from services.persistence.models import Job, SequenceRecord
+from services.pipeline.result import build_result
+from services.settings import Settings
+
+
+class JobNotDone(RuntimeError):
+    """The job has no result yet (or failed); the message says which."""
+
+
+def describe_job(job: Job) -> dict[str, Any]:
+    """Status, stage, progress per stage, timings, summary and error of a job (JSON-ready)."""
+    return {
+        "id": job.id,
+        "sequence_id": job.sequence_id,
+        "submission_id": job.submission_id,
+        "config": job.config_name,
+        "status": job.status,
+        "stage": job.stage,
+        "frames_total": job.frames_total,
+        "progress": {
+            "detect": job.frames_detected / job.frames_total if job.frames_total else 1.0,
+            "trajectory": job.frames_tracked / job.frames_total if job.frames_total else 1.0,
+        },
+        "frames_detected": job.frames_detected,
+        "frames_tracked": job.frames_tracked,
+        "summary": job.summary,
+        "timings": job.timings,
+        "error": job.error,
+        "created_at": job.created_at.isoformat() if job.created_at else None,
+        "finished_at": job.finished_at.isoformat() if job.finished_at else None,
+    }
+
+
+def job_status(session: Session, job_id: int) -> dict[str, Any]:
+    """:func:`describe_job` of a job; ``LookupError`` if there is none."""
+    job = repo.get_job(session, job_id)
+    if job is None:
+        raise LookupError(f"no job {job_id}")
+    return describe_job(job)
+
+
+def job_result(session: Session, job_id: int) -> dict[str, Any]:
+    """The result document of a finished job, built from its stored answers.
+
+    Raises
+    ------
+    LookupError
+        If there is no such job (or its sequence is gone).
+    JobNotDone
+        If the job has not finished (or failed).
+    """
+    job = repo.get_job(session, job_id)
+    if job is None:
+        raise LookupError(f"no job {job_id}")
+    if job.status != "done":
+        raise JobNotDone(f"job {job_id} is {job.status}, not done" + (f": {job.error}" if job.error else ""))
+    seq = session.get(SequenceRecord, job.sequence_id)
+    if seq is None:
+        raise LookupError(f"job {job_id}'s sequence {job.sequence_id} is gone")
+    answers = repo.answers(session, job_id)
+    compute = repo.observation_seconds(session, job_id) + sum(a.seconds for a in answers)
+    sequence = {
+        "id": seq.id,
+        "name": seq.name,
+        "content_hash": seq.content_hash,
+        "cameras": seq.cameras,
+        "frames": seq.frame_count,
+        "fps": seq.fps,
+    }
+    indices = repo.observation_indices(session, job_id)
+    return build_result(answers, indices, dict(job.config), sequence, compute, job=describe_job(job))
+
+
+def wait(
+    settings: Settings,
+    app: Celery,
+    job_id: int,
+    progress: Callable[[dict[str, Any]], None] | None = None,
+    poll: float = 0.5,
+    timeout: float | None = None,
+) -> dict[str, Any]:
+    """Poll a job until it is done or failed, re-sending lost work as :func:`reconcile` does; returns
+    the final status. Each poll is its own short transaction; database restarts are waited out.
+
+    Raises
+    ------
+    TimeoutError
+        If ``timeout`` seconds pass first.
+    """
+    start = time.monotonic()
+    last_reconcile = start
+    while True:
+        try:
+            with transaction(settings.database_url) as s:
+                status = job_status(s, job_id)
+        except OperationalError:
+            dispose_engines()
+            time.sleep(poll)
+            continue
+        if progress is not None:
+            progress(status)
+        if status["status"] in ("done", "failed"):
+            return status
+        now = time.monotonic()
+        if now - last_reconcile > max(1.0, settings.stall_seconds / 4):
+            try:
+                with transaction(settings.database_url) as s:
+                    reconcile(s, app, settings.stall_seconds)
+            except OperationalError:
+                dispose_engines()
+            last_reconcile = now
+        if timeout is not None and now - start > timeout:
+            raise TimeoutError(f"job {job_id} not finished after {timeout:g} s (status {status['status']})")
+        time.sleep(poll)
