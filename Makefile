@@ -1,5 +1,8 @@
 # posetrellis: the README's quick start is `make demo` and `make test`.
 # Both create .venv if missing and install the project into it (and, as root, the Debian packages it needs).
+# `make test` runs the tests against the PostgreSQL and Redis configured for them (POSETRELLIS_TEST_PG_*,
+# POSETRELLIS_TEST_REDIS_URL; the machine's on 5432 and 6379 by default) or, where those do not answer,
+# against throwaway ones that tests/helpers/with_servers.py starts (installing the servers as root) and removes.
 
 PYTHON ?= python3
 VENV ?= .venv
@@ -51,7 +54,7 @@ lint: install
 	$(BIN)/mypy
 
 unit: install
-	$(BIN)/pytest -q
+	$(BIN)/python -m tests.helpers.with_servers -- $(BIN)/pytest -q
 
 test: lint unit
 

@@ -1,4 +1,9 @@
-"""The real PostgreSQL and Redis on this machine, for integration tests (fresh database per use)."""
+"""The real PostgreSQL and Redis for integration tests (fresh database per use).
+
+By default the machine's servers; ``tests/helpers/with_servers.py`` (what ``make test`` runs) points
+the variables below at throwaway instances when those do not answer, and the restarts below then
+restart those instances.
+"""
 
 from __future__ import annotations
 
@@ -12,11 +17,17 @@ from contextlib import contextmanager
 import psycopg
 import pytest
 
+from tests.helpers import with_servers
+
 PG_HOST = os.environ.get("POSETRELLIS_TEST_PG_HOST", "127.0.0.1")
 PG_PORT = int(os.environ.get("POSETRELLIS_TEST_PG_PORT", "5432"))
 PG_USER = os.environ.get("POSETRELLIS_TEST_PG_USER", "postgres")
 PG_ADMIN_DB = os.environ.get("POSETRELLIS_TEST_PG_DB", "test")
 REDIS_URL = os.environ.get("POSETRELLIS_TEST_REDIS_URL", "redis://127.0.0.1:6379")
+# set by with_servers for its throwaway instances
+PG_DATA = os.environ.get("POSETRELLIS_TEST_PG_DATA")
+PG_CTL = os.environ.get("POSETRELLIS_TEST_PG_CTL", "pg_ctl")
+REDIS_CONF = os.environ.get("POSETRELLIS_TEST_REDIS_CONF")
 
 
 def pg_available() -> bool:
@@ -75,7 +86,10 @@ def require_redis() -> None:
 
 
 def restart_redis() -> None:
-    """Stop the machine's Redis (losing everything in it, as it keeps nothing on disk) and start it again."""
+    """Stop the tests' Redis (losing everything in it, as it keeps nothing on disk) and start it again."""
+    if REDIS_CONF:
+        with_servers.restart_redis(REDIS_CONF)
+        return
     subprocess.run(
         ["redis-cli", "-h", "127.0.0.1", "-p", "6379", "shutdown", "nosave"], check=False, capture_output=True
     )
@@ -112,7 +126,12 @@ def restart_redis() -> None:
 
 
 def restart_postgres() -> None:
-    """Restart the machine's PostgreSQL cluster (fast shutdown: open connections are cut)."""
+    """Restart the tests' PostgreSQL (fast shutdown: open connections are cut)."""
+    if PG_DATA:
+        with_servers.restart_postgres(PG_CTL, PG_DATA)
+        if not pg_available():
+            raise RuntimeError("postgresql did not come back")
+        return
     version = sorted(os.listdir("/etc/postgresql"))[-1]
     subprocess.run(
         ["pg_ctlcluster", "--skip-systemctl-redirect", version, "main", "restart", "-m", "fast"],
