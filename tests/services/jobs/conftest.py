@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -145,6 +146,16 @@ class Deployment:
                 return st
             time.sleep(0.3)
         raise AssertionError(f"job {job_id} not finished after {timeout} s\n{self.logs()}")
+
+    def pool_workers(self) -> set[str]:
+        """``host:pid`` of the pool processes of the running workers: the names chunks are recorded under."""
+        host = socket.gethostname()
+        names = set()
+        for p in self.procs:
+            if p.poll() is None:
+                children = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()
+                names |= {f"{host}:{pid}" for pid in children}
+        return names
 
     def chunks(self, job_id: int) -> list[Any]:
         with transaction(self.settings.database_url) as s:

@@ -37,7 +37,14 @@ def test_two_workers_give_the_direct_result(redis_pg, scene, direct):
     assert status["progress"] == {"detect": 1.0, "trajectory": 1.0}
     doc = service.job_result(redis_pg.settings, job_id)
     assert comparable(doc) == comparable(direct)
-    assert len({c.worker for c in redis_pg.chunks(job_id)}) >= 1
+    # every chunk of 2 frames done, each by a pool process of the two workers (which one takes which chunk
+    # is up to the broker)
+    chunks = redis_pg.chunks(job_id)
+    assert [(c.chunk, c.first_index, c.last_index, c.status) for c in chunks] == [
+        (k, 2 * k, 2 * k + 1, "done") for k in range(FRAMES // 2)
+    ]
+    pool = redis_pg.pool_workers()
+    assert len(pool) == 2 and {c.worker for c in chunks} <= pool
     assert doc["summary"]["root_evaluated_person_frames"] > 0
 
 

@@ -1,8 +1,9 @@
+import time
 from datetime import timedelta
 from pathlib import Path
 
 import pytest
-from sqlalchemy import select
+from sqlalchemy import select, text
 
 from services.jobs.service import upgrade_database
 from services.persistence import repositories as repo
@@ -93,9 +94,12 @@ def test_the_last_chunk_triggers_the_trajectory_exactly_once(db_url):
 
 @pytest.mark.integration
 def test_two_chunks_finishing_at_once_count_every_frame():
-    """On PostgreSQL (read committed) the second finisher must count the first one's frames."""
+    """On PostgreSQL (read committed) the second finisher must count the first one's frames.
+
+    The interleaving is forced, not hoped for: the first transaction finishes its chunk and stays open
+    until the second one is seen waiting for a lock that the first holds; only then does the first commit.
+    """
     import threading
-    import time
 
     def observations(lo, hi):
         return [{"frame_index": i, "payload": {}, "candidate_count": 0, "seconds": 0.0} for i in range(lo, hi)]
@@ -105,24 +109,41 @@ def test_two_chunks_finishing_at_once_count_every_frame():
         with transaction(url) as s:
             job_id = make_job(s).id
         results: dict[str, bool] = {}
+        errors: list[BaseException] = []
 
         def second() -> None:
-            with transaction(url) as s:
-                repo.upsert_observations(s, job_id, observations(10, 20))
-                results["second"] = repo.finish_chunk(s, job_id, 1, 1.0)
+            try:
+                with transaction(url) as s:
+                    repo.upsert_observations(s, job_id, observations(10, 20))
+                    results["second"] = repo.finish_chunk(s, job_id, 1, 1.0)
+            except BaseException as exc:  # reported by the main thread
+                errors.append(exc)
+
+        def second_waits_for(first_pid: int) -> bool:
+            with transaction(url) as watch:
+                blocked = watch.scalar(
+                    text("SELECT count(*) FROM pg_stat_activity WHERE :pid = ANY(pg_blocking_pids(pid))"),
+                    {"pid": first_pid},
+                )
+            return bool(blocked)
 
         with transaction(url) as s:
+            first_pid = s.scalar(text("SELECT pg_backend_pid()"))
             repo.upsert_observations(s, job_id, observations(0, 10))
             results["first"] = repo.finish_chunk(s, job_id, 0, 1.0)
             other = threading.Thread(target=second)
             other.start()
-            time.sleep(1.0)  # let the other transaction reach the job row while this one holds it
+            deadline = time.monotonic() + 30
+            while other.is_alive() and not second_waits_for(first_pid):
+                assert time.monotonic() < deadline, "the second transaction never reached the job row"
+                time.sleep(0.01)
+            assert other.is_alive(), "the second transaction finished while the first one was still open"
         other.join(timeout=30)
-        assert not other.is_alive()
+        assert not other.is_alive() and not errors, errors
         with transaction(url) as s:
             job = s.get(Job, job_id)
             assert (job.stage, job.frames_detected) == ("trajectory", 20)
-        assert sorted(results.values()) == [False, True]
+        assert results == {"first": False, "second": True}
 
 
 def test_failing_a_job_keeps_the_reason_and_finished_jobs_stay_finished(db_url):

@@ -6,7 +6,6 @@ import sys
 import numpy as np
 import pytest
 
-from services.geometry.rigs import default_rig
 from services.preprocess import PreprocessConfig, Preprocessor, chunk_bounds, preprocess_chunk
 from tests.conftest import REPO
 from tests.services.preprocess.scenes import Walker, make_scene
@@ -212,4 +211,3 @@ def test_preprocess_does_no_io_and_imports_no_service_layer():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert done.stdout.strip() == ""
-    assert default_rig() is not None
