@@ -22,17 +22,27 @@ REPO = Path(__file__).resolve().parents[1]
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
 # the command run under with_servers: report what it was given, check both servers answer, restart them
-# when asked, check they answer again, then exit with the code asked for (or wait to be interrupted)
+# when asked (reporting which processes served before and after), then exit with the code asked for (or
+# wait to be interrupted)
 CHILD = """
 import json, os, sys, time
+import psycopg, redis
 from tests.helpers import servers
+
+def serving():
+    with psycopg.connect(host=servers.PG_HOST, port=servers.PG_PORT, user=servers.PG_USER,
+                         dbname=servers.PG_ADMIN_DB) as conn:
+        pg = str(conn.execute("SELECT pg_postmaster_start_time()").fetchone()[0])
+    return [pg, redis.Redis.from_url(servers.REDIS_URL).info("server")["process_id"]]
+
 env = {k: v for k, v in os.environ.items() if k.startswith("POSETRELLIS_TEST_")}
-ok = [servers.pg_available(), servers.redis_available()]
+doc = {"env": env, "ok": [servers.pg_available(), servers.redis_available()], "serving": [serving()]}
 if "restart" in sys.argv:
     servers.restart_redis()
     servers.restart_postgres()
-    ok += [servers.pg_available(), servers.redis_available()]
-print(json.dumps({"env": env, "ok": ok}), flush=True)
+    doc["ok"] += [servers.pg_available(), servers.redis_available()]
+    doc["serving"].append(serving())
+print(json.dumps(doc), flush=True)
 if "wait" in sys.argv:
     time.sleep(120)
 sys.exit(int(sys.argv[1]))
@@ -130,6 +140,8 @@ def test_throwaway_servers_serve_restart_and_go_away():
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 3  # the command's own exit status
     assert got["ok"] == [True, True, True, True]
+    (pg_before, redis_before), (pg_after, redis_after) = got["serving"]
+    assert pg_after != pg_before and redis_after != redis_before  # both were restarted
     given = got["env"]
     assert given["POSETRELLIS_TEST_PG_PORT"] != env["POSETRELLIS_TEST_PG_PORT"]
     assert given["POSETRELLIS_TEST_REDIS_URL"] != env["POSETRELLIS_TEST_REDIS_URL"]
