@@ -6,13 +6,14 @@ For each server, the configured address is tried first (``POSETRELLIS_TEST_PG_HO
 ``_PG_USER``, ``_PG_DB`` and ``POSETRELLIS_TEST_REDIS_URL``, read as ``tests/helpers/servers.py`` reads
 them; by default the machine's servers on 127.0.0.1:5432 and 6379). If it answers, the command uses it
 as it is. If not, a throwaway instance is started for the run: a new data directory under the
-temporary directory, a free port on 127.0.0.1, trust authentication, nothing kept on disk that
-matters. The command then gets the variables above pointing at it, plus ``POSETRELLIS_TEST_PG_DATA``
-and ``POSETRELLIS_TEST_PG_CTL`` (PostgreSQL) or ``POSETRELLIS_TEST_REDIS_CONF`` (Redis), from which
-the tests' ``restart_postgres`` and ``restart_redis`` restart that instance and not the machine's.
-The instances are stopped and their directory removed when the command ends, fails, or is
-interrupted (Ctrl-C reaches the command itself; SIGTERM and SIGHUP are passed on to it). Instances
-left behind by a run that was killed outright are removed by the next run.
+temporary directory, a free port on 127.0.0.1, trust authentication, no durability (PostgreSQL
+without fsync, Redis without persistence). The command then gets the variables above pointing at
+it, plus ``POSETRELLIS_TEST_PG_DATA`` and ``POSETRELLIS_TEST_PG_CTL`` (PostgreSQL) or
+``POSETRELLIS_TEST_REDIS_CONF`` (Redis), from which the tests' ``restart_postgres`` and
+``restart_redis`` restart that instance and not the machine's. The instances are stopped and their
+directory removed when the command ends, fails, or is interrupted (Ctrl-C reaches the command
+itself; SIGTERM and SIGHUP are passed on to it). Instances left behind by a run that was killed
+outright are removed by the next run.
 
 Server binaries missing (no ``initdb`` under ``/usr/lib/postgresql/<version>/bin``, no ``redis-server``)
 are installed from Debian's packages ``postgresql`` and ``redis-server`` when running as root; otherwise
