@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -12,26 +13,48 @@ from scipy.optimize import linear_sum_assignment
 def match_people(
     estimated: NDArray[np.float64], truth: NDArray[np.float64], max_distance: float = 1.0
 ) -> list[tuple[int, int]]:
-    """Pair estimated and true people by root position (minimum total distance, Hungarian method).
+    """Pair estimated and true people by root position, one to one (the one matching rule of the project).
+
+    A pair farther apart than ``max_distance`` is impossible. Among the allowed pairs the matching
+    pairs as many people as it can, and among those matchings it takes the one of least total
+    distance (Hungarian method). Gating before the assignment, not after, is what keeps a far pair
+    from displacing a near one: an ungated assignment may prefer two pairs of which one is then
+    dropped to two allowed pairs. Equally good matchings are told apart by the solver, which gives
+    the same pairs for the same input.
 
     Parameters
     ----------
     estimated : (P, 3) float array, metres
     truth : (Q, 3) float array, metres
     max_distance : float, metres
-        Pairs farther apart than this are not matched.
+        Farthest allowed pair (inclusive); ``inf`` allows every pair.
 
     Returns
     -------
     list of (estimated index, true index), sorted by estimated index
+
+    Raises
+    ------
+    ValueError
+        If a position is not finite or ``max_distance`` is negative or NaN.
     """
     est = np.asarray(estimated, dtype=np.float64).reshape(-1, 3)
     tru = np.asarray(truth, dtype=np.float64).reshape(-1, 3)
+    if not max_distance >= 0:
+        raise ValueError(f"max_distance must be a non-negative distance in metres, got {max_distance}")
+    if not (np.isfinite(est).all() and np.isfinite(tru).all()):
+        raise ValueError("estimated and true positions must be finite")
     if len(est) == 0 or len(tru) == 0:
         return []
-    cost = np.linalg.norm(est[:, None, :] - tru[None, :, :], axis=2)
-    rows, cols = linear_sum_assignment(cost)
-    return sorted((int(r), int(c)) for r, c in zip(rows, cols, strict=True) if cost[r, c] <= max_distance)
+    dist = np.linalg.norm(est[:, None, :] - tru[None, :, :], axis=2)
+    allowed = dist <= max_distance
+    if not allowed.any():
+        return []
+    # an impossible pair costs more than all allowed pairs together, so one more allowed pair always
+    # beats any saving in distance
+    impossible = 2.0 * (math.fsum(dist[allowed].ravel()) + 1.0)
+    rows, cols = linear_sum_assignment(np.where(allowed, dist, impossible))
+    return sorted((int(r), int(c)) for r, c in zip(rows, cols, strict=True) if allowed[r, c])
 
 
 def summarize(values: Sequence[float | None]) -> tuple[float | None, float | None, int]:

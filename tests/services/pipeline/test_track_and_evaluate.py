@@ -1,3 +1,5 @@
+import itertools
+
 import numpy as np
 import pytest
 
@@ -54,3 +56,46 @@ def test_people_are_matched_with_the_hungarian_method():
 def test_summaries_skip_missing_values():
     assert summarize([1.0, None, 3.0]) == (2.0, 1.0, 2)
     assert summarize([None]) == (None, None, 0)
+
+
+def _brute_force_matching(e, t, max_distance):
+    """Every one-to-one matching of allowed pairs: the most pairs, then the least total distance."""
+    d = np.linalg.norm(e[:, None] - t[None], axis=2)
+    best_key, best = None, []
+    for choice in itertools.product([None, *range(len(t))], repeat=len(e)):
+        used = [j for j in choice if j is not None]
+        if len(set(used)) < len(used) or any(j is not None and d[i, j] > max_distance for i, j in enumerate(choice)):
+            continue
+        pairs = [(i, j) for i, j in enumerate(choice) if j is not None]
+        key = (-len(pairs), sum(d[i, j] for i, j in pairs))
+        if best_key is None or key < best_key:
+            best_key, best = key, pairs
+    return best
+
+
+def test_matching_agrees_with_a_brute_force_enumeration_of_gated_assignments():
+    rng = np.random.default_rng(7)
+    for _ in range(300):
+        p, q = rng.integers(0, 5, size=2)
+        e, t = rng.uniform(0, 2, size=(p, 3)), rng.uniform(0, 2, size=(q, 3))
+        radius = float(rng.uniform(0.3, 1.5))
+        assert match_people(e, t, radius) == _brute_force_matching(e, t, radius)
+
+
+def test_a_far_pair_does_not_displace_two_near_ones():
+    est = np.array([[0.1, 0.0, 1.0], [0.9, 0.0, 1.0]])
+    tru = np.array([[0.0, 0.0, 1.0], [-0.7, 0.3, 1.0]])
+    # least total distance without the gate: (0, 0) and the far (1, 1), 1.63 m apart, which is then dropped
+    assert match_people(est, tru, max_distance=1.0) == [(0, 1), (1, 0)]
+    assert match_people(est, tru, max_distance=np.inf) == [(0, 0), (1, 1)]
+
+
+def test_matching_is_deterministic_on_ties_and_checks_its_inputs():
+    est = np.array([[0.0, 0, 1], [1.0, 0, 1]])
+    tru = np.array([[0.5, 0, 1]])
+    assert match_people(est, tru) == match_people(est.copy(), tru.copy()) == [(0, 0)]
+    assert match_people(est, tru, max_distance=0.5) == [(0, 0)]  # the gate is inclusive
+    with pytest.raises(ValueError, match="max_distance must be a non-negative distance"):
+        match_people(est, tru, max_distance=-1.0)
+    with pytest.raises(ValueError, match="must be finite"):
+        match_people(np.array([[np.nan, 0, 1]]), tru)
