@@ -87,14 +87,79 @@ def surface_voxels(ijk: NDArray[np.intp]) -> NDArray[np.intp]:
     return out
 
 
-def _clip_box(u_lo: float, v_lo: float, u_hi: float, v_hi: float, cam: Camera) -> tuple[int, int, int, int]:
+def mask_bounds(mask: BoolImage) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """The bounding box of a mask's pixels.
+
+    Parameters
+    ----------
+    mask : (H, W) bool array
+
+    Returns
+    -------
+    (lo, hi) : two (2,) float arrays, pixels ``(u, v)`` (column, row), or None for an empty mask
+        The first and the last column and row holding a mask pixel (inclusive).
+    """
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"mask must be a 2-D image, got shape {m.shape}")
+    rows = np.flatnonzero(m.any(axis=1))
+    if rows.size == 0:
+        return None
+    cols = np.flatnonzero(m.any(axis=0))
+    return np.array([cols[0], rows[0]], dtype=np.float64), np.array([cols[-1], rows[-1]], dtype=np.float64)
+
+
+def grown_box(
+    lo: NDArray[np.float64], hi: NDArray[np.float64], margin: float, width: int, height: int
+) -> tuple[int, int, int, int]:
+    """A region of interest: the box ``lo .. hi`` grown by ``margin`` times its size on every side, clipped.
+
+    Parameters
+    ----------
+    lo, hi : (2,) float array, pixels ``(u, v)``
+        Corners of the box (inclusive; ``hi`` may lie left of or above ``lo``, which gives an empty box).
+    margin : float
+        Growth on each side, as a fraction of the box's width (left and right) and height (top and bottom).
+    width, height : int, pixels
+        The image the box is clipped to.
+
+    Returns
+    -------
+    (u0, v0, w, h) : ints, pixels
+        The first column and row and the size; ``w == h == 0`` when nothing of it lies in the image.
+    """
+    lo = np.asarray(lo, dtype=np.float64)
+    hi = np.asarray(hi, dtype=np.float64)
+    m = margin * (hi - lo)
+    u_lo, v_lo = lo - m
+    u_hi, v_hi = hi + m
     a = max(0, math.floor(u_lo))
     b = max(0, math.floor(v_lo))
-    c = min(cam.width, math.ceil(u_hi) + 1)
-    d = min(cam.height, math.ceil(v_hi) + 1)
+    c = min(width, math.ceil(u_hi) + 1)
+    d = min(height, math.ceil(v_hi) + 1)
     if c <= a or d <= b:
-        return (min(a, cam.width), min(b, cam.height), 0, 0)
+        return (min(a, width), min(b, height), 0, 0)
     return (a, b, c - a, d - b)
+
+
+def mask_roi(mask: BoolImage, margin: float) -> tuple[int, int, int, int]:
+    """The region of interest of a full-image mask: its bounding box grown by ``margin`` (:func:`grown_box`).
+
+    Parameters
+    ----------
+    mask : (H, W) bool array
+    margin : float
+        As for :func:`grown_box`.
+
+    Returns
+    -------
+    (u0, v0, w, h) : ints, pixels; ``(0, 0, 0, 0)`` for an empty mask
+    """
+    bounds = mask_bounds(mask)
+    if bounds is None:
+        return (0, 0, 0, 0)
+    h, w = np.shape(mask)
+    return grown_box(bounds[0], bounds[1], margin, w, h)
 
 
 def person_view(
@@ -163,8 +228,7 @@ def person_view(
         scale = config.target_pixels_per_metre / ppm if ppm > 0 else 1.0
     else:
         scale = config.target_height_px / float(size[1]) if size[1] > 0 else 1.0
-    m = config.roi_margin * size
-    box = _clip_box(lo[0] - m[0], lo[1] - m[1], hi[0] + m[0], hi[1] + m[1], camera)
+    box = grown_box(lo, hi, config.roi_margin, camera.width, camera.height)
     u0, v0, w, h = box
     voxel_px = grid.voxel_size * ppm
     if inside.any():

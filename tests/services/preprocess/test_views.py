@@ -7,7 +7,7 @@ from services.preprocess import PreprocessConfig
 from services.preprocess.grid import VoxelGrid, pixels_per_metre
 from services.preprocess.people import Person
 from services.preprocess.results import FramePreprocess, PersonDetection
-from services.preprocess.views import person_view, roi_edges, splat, surface_voxels
+from services.preprocess.views import grown_box, mask_bounds, mask_roi, person_view, roi_edges, splat, surface_voxels
 
 
 def test_splat_draws_discs_inside_the_box_only():
@@ -106,3 +106,39 @@ def test_improved_mask_pastes_the_views_into_the_image():
     m = fr.improved_mask("a", (10, 10))
     assert m.sum() == 8 and m[3:5, 2:6].all()
     assert [v.camera for v in fr.views_of(0)] == ["a", "b"]
+
+
+def test_mask_bounds_are_the_first_and_last_column_and_row_of_the_mask():
+    m = np.zeros((30, 50), bool)
+    m[5:15, 10:30] = True
+    m[20, 40] = True
+    lo, hi = mask_bounds(m)
+    assert lo.tolist() == [10.0, 5.0] and hi.tolist() == [40.0, 20.0]
+    assert mask_bounds(np.zeros((4, 4), bool)) is None
+    with pytest.raises(ValueError, match="2-D image"):
+        mask_bounds(np.zeros((4, 4, 3), bool))
+
+
+def test_mask_roi_is_the_bounding_box_grown_by_the_margin_and_clipped(rng):
+    m = np.zeros((30, 50), bool)
+    m[5:15, 10:30] = True
+    assert mask_roi(m, 0.0) == (10, 5, 20, 10)
+    # 19 x 9 pixels between the outermost centres, grown by half of that on every side
+    assert mask_roi(m, 0.5) == (0, 0, 40, 20)
+    assert mask_roi(m, 2.0) == (0, 0, 50, 30)
+    assert mask_roi(np.zeros((30, 50), bool), 0.1) == (0, 0, 0, 0)
+    for _ in range(20):
+        r = rng.random((40, 60)) < 0.002
+        if not r.any():
+            continue
+        rows, cols = np.nonzero(r)
+        u0, v0, w, h = mask_roi(r, 0.0)
+        assert (u0, v0, u0 + w - 1, v0 + h - 1) == (cols.min(), rows.min(), cols.max(), rows.max())
+        u0, v0, w, h = mask_roi(r, 0.15)
+        assert r[v0 : v0 + h, u0 : u0 + w].sum() == r.sum()
+
+
+def test_grown_box_rounds_outwards_and_is_empty_outside_the_image():
+    assert grown_box(np.array([10.2, 5.7]), np.array([20.2, 9.7]), 0.0, 640, 480) == (10, 5, 12, 6)
+    assert grown_box(np.array([-30.0, -30.0]), np.array([-10.0, -10.0]), 0.1, 640, 480) == (0, 0, 0, 0)
+    assert grown_box(np.array([700.0, 10.0]), np.array([720.0, 20.0]), 0.1, 640, 480) == (640, 9, 0, 0)
