@@ -1,7 +1,8 @@
 """Collecting verification's training data from sequences (``posetrellis fit likelihoods``).
 
 For every sampled frame of a training sequence: pre-processing as the pipeline runs it, then for each
-person matched to a true pose (``groundtruth_angles.json``) the per-camera shape distances of the true
+person matched to a true pose (``groundtruth_angles.json``; one to one within ``match_radius_m``, by
+:func:`services.pipeline.evaluate.match_people`) the per-camera shape distances of the true
 pose (rendered with the estimation model's body, as verification sees the correct hypothesis), per
 part, and the texture distance of the true pose under a texture acquired ``texture_lag`` frames
 earlier from the true pose then. With a library, the candidates' distances too, for choosing the
@@ -22,9 +23,9 @@ from services.body.model import forward_kinematics, joint_distance
 from services.hypotheses import Library, generate_candidates
 from services.io.files import FormatError
 from services.io.sequence import open_sequence, read_true_poses
-from services.pipeline.config import PipelineConfig, job_chunks
-from services.pipeline.run import sequence_backgrounds
-from services.preprocess import preprocess_chunk
+from services.pipeline.config import PipelineConfig
+from services.pipeline.evaluate import match_people
+from services.pipeline.frames import sequence_frames
 from services.verify import GROUPS, Measurer, acquire_texture, leader_clusters, observe
 from services.verify.fit import TrainingSamples
 
@@ -75,56 +76,44 @@ def collect(
     out.sequences.append(name)
     with open_sequence(path) as seq:
         indices = list(seq.indices[:frames] if frames else seq.indices)
-        backgrounds = sequence_backgrounds(seq)
         sampled = set(indices[texture_lag::stride])
-        for chunk in job_chunks(indices, config):
-            if not sampled & set(chunk):
-                if progress is not None:
-                    progress(len(chunk))
-                continue
-            results = preprocess_chunk(seq.read_frame, seq.rig, chunk, seq.indices, config.preprocess, backgrounds)
-            for fp in results:
-                if fp.index not in sampled:
+        for frame in sequence_frames(seq, config.preprocess, indices, keep=sampled, progress=progress):
+            fp = frame.preprocess
+            out.frames += 1
+            people = truth.people(fp.index)
+            earlier = truth.people(fp.index - texture_lag)
+            images = {c: seq.read_frame(c, fp.index) for c in seq.cameras}
+            before = None
+            cands: dict[int, Any] | None = None
+            pids = sorted(people)
+            detected = np.array([p.position for p in fp.people]).reshape(-1, 3)
+            true_roots = np.array([people[i][1] for i in pids]).reshape(-1, 3)
+            for k, j in match_people(detected, true_roots, match_radius_m):
+                person, pid = fp.people[k], pids[j]
+                angles, root = people[pid]
+                obs = observe(fp, person.id, seq.rig, config.verify, images)
+                if not obs:
                     continue
-                out.frames += 1
-                people = truth.people(fp.index)
-                earlier = truth.people(fp.index - texture_lag)
-                images = {c: seq.read_frame(c, fp.index) for c in seq.cameras}
-                before = None
-                cands: dict[int, Any] | None = None
-                for person in fp.people:
-                    if not people:
-                        break
-                    pid, (angles, root) = min(
-                        people.items(), key=lambda kv: float(np.linalg.norm(kv[1][1] - person.position))
-                    )
-                    if np.linalg.norm(root - person.position) > match_radius_m:
-                        continue
-                    obs = observe(fp, person.id, seq.rig, config.verify, images)
-                    if not obs:
-                        continue
-                    out.person_frames += 1
-                    d = measurer.measure(obs, angles[None], root[None])
-                    out.samples.shape.extend(float(x) for x in d.views[0] if np.isfinite(x))
-                    for k, g in enumerate(GROUPS):
-                        out.samples.parts[g].extend(float(x) for x in d.parts[0, :, k] if np.isfinite(x))
-                    if pid in earlier:
-                        if before is None:
-                            before = [seq.read_frame(c, fp.index - texture_lag) for c in seq.cameras]
-                        tex = acquire_texture(measurer, list(seq.rig.cameras), before, *earlier[pid])
-                        dt = measurer.measure(obs, angles[None], root[None], tex)
-                        if dt.texture is not None:
-                            out.samples.texture.extend(float(x) for x in dt.texture[0] if np.isfinite(x))
-                    if library is not None:
-                        if cands is None:
-                            cands = generate_candidates(fp, seq.rig, library, config.hypotheses)
-                        c = cands.get(person.id)
-                        if c is not None and len(c):
-                            # cross-validation folds are made of blocks of frames, so that one sequence suffices
-                            group = f"{name}:{fp.index // CV_BLOCK_FRAMES}"
-                            out.candidates.append(_measure_candidates(c, config, measurer, obs, angles, root, group))
-            if progress is not None:
-                progress(len(chunk))
+                out.person_frames += 1
+                d = measurer.measure(obs, angles[None], root[None])
+                out.samples.shape.extend(float(x) for x in d.views[0] if np.isfinite(x))
+                for part, g in enumerate(GROUPS):
+                    out.samples.parts[g].extend(float(x) for x in d.parts[0, :, part] if np.isfinite(x))
+                if pid in earlier:
+                    if before is None:
+                        before = [seq.read_frame(c, fp.index - texture_lag) for c in seq.cameras]
+                    tex = acquire_texture(measurer, list(seq.rig.cameras), before, *earlier[pid])
+                    dt = measurer.measure(obs, angles[None], root[None], tex)
+                    if dt.texture is not None:
+                        out.samples.texture.extend(float(x) for x in dt.texture[0] if np.isfinite(x))
+                if library is not None:
+                    if cands is None:
+                        cands = generate_candidates(fp, seq.rig, library, config.hypotheses)
+                    c = cands.get(person.id)
+                    if c is not None and len(c):
+                        # cross-validation folds are made of blocks of frames, so that one sequence suffices
+                        group = f"{name}:{fp.index // CV_BLOCK_FRAMES}"
+                        out.candidates.append(_measure_candidates(c, config, measurer, obs, angles, root, group))
 
 
 def _measure_candidates(
