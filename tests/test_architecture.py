@@ -36,6 +36,8 @@ FORBIDDEN = (
     "services.persistence",
     "workers",
     "api",
+    "services.bench",
+    "services.cli",
 )
 
 

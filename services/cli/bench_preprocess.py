@@ -1,45 +1,16 @@
 """``posetrellis bench preprocess``: people detection, root error, mask IoU and speed of pre-processing.
 
-``--data`` is a sequence (folder or archive), a folder of sequences, or a Pose2Sim project folder
-(``Config.toml``, ``calibration/*.toml``, ``videos/cam*.mp4``, optional ``reference_pose3d*/*.trc``).
-Per sequence, in chunks of ``chunk_frames`` as the job pipeline cuts them:
-
-* person detection rate and false positives against ``groundtruth.json`` (a detection matches a
-  true person when its position is within ``--match-radius`` of the true torso centre; one-to-one,
-  by the Hungarian method);
-* root localisation error (cm): distance of matched detections to the true torso centre, and its
-  horizontal part;
-* foreground mask IoU against ``masks/``, of the improved masks (people's voxels projected back)
-  and of the raw background-subtraction masks, per camera and frame, averaged;
-* milliseconds per triplet (all cameras of one frame) on one core, without reading the frames;
-  ``+warm-up`` spreads the chunks' seeding and warm-up over their frames;
-* for a Pose2Sim project: the distance of the detection to the TRC's hips centre and neck.
-
-With several sequences a last row ``all (N)`` pools them: detections and false positives summed,
-the root error's mean over all matches, IoU and milliseconds averaged over all frames (the JSON
-has it as ``all``).
+The procedure and what it measures: :mod:`services.bench.preprocess`.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
-import os
-import re
-import sys
-import time
-from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
+from services.cli.bench import emit
 from services.cli.errors import CliError
-
-_ARCHIVES = (".zip", ".tar.gz", ".tgz", ".tar")
 
 
 def register_bench(bsub: Any) -> None:
@@ -81,323 +52,6 @@ def register_bench(bsub: Any) -> None:
     p.set_defaults(handler=_bench_preprocess)
 
 
-# -- sources ------------------------------------------------------------------------------------------
-@dataclass
-class _Source:
-    """What the bench needs of a sequence, whatever its origin."""
-
-    name: str
-    rig: Any
-    indices: list[int]
-    read_frame: Callable[[str, int], NDArray[np.uint8]]
-    backgrounds: dict[str, list[NDArray[np.uint8]]]
-    truth: Callable[[int], list[NDArray[np.float64]]] | None = None
-    read_mask: Callable[[str, int], NDArray[np.bool_]] | None = None
-    markers: dict[str, NDArray[np.float64]] | None = None
-    notes: list[str] = field(default_factory=list)
-
-
-def _is_pose2sim(path: Path) -> bool:
-    return (
-        path.is_dir()
-        and (path / "Config.toml").is_file()
-        and (path / "calibration").is_dir()
-        and (path / "videos").is_dir()
-    )
-
-
-def _is_sequence(path: Path) -> bool:
-    if path.is_file():
-        return path.name.lower().endswith(_ARCHIVES)
-    if (path / "calibration.json").is_file():
-        return True
-    subdirs = [p for p in path.iterdir() if p.is_dir() and not p.name.startswith(".")]
-    return len(subdirs) == 1 and (subdirs[0] / "calibration.json").is_file()
-
-
-def _discover(data: str) -> list[Path]:
-    path = Path(data)
-    if not path.exists():
-        raise CliError(f"--data {data}: no such file or directory")
-    if _is_pose2sim(path) or _is_sequence(path):
-        return [path]
-    if not path.is_dir():
-        raise CliError(f"--data {data}: not a sequence folder or archive")
-    found = sorted(
-        p
-        for p in path.iterdir()
-        if not p.name.startswith(".")
-        and (_is_pose2sim(p) or (p.is_dir() and _is_sequence(p)) or (p.is_file() and _is_sequence(p)))
-    )
-    if not found:
-        raise CliError(f"--data {data}: holds no sequence (a folder with calibration.json, or an archive of one)")
-    return found
-
-
-@contextlib.contextmanager
-def _open_sequence(path: Path) -> Iterator[_Source]:
-    from services.io.sequence import open_sequence
-
-    with open_sequence(path) as seq:
-        truth = None
-        if seq.groundtruth is not None:
-            gt = seq.groundtruth
-
-            def truth(index: int) -> list[NDArray[np.float64]]:
-                return [p[0] for _, p in sorted(gt.people(index).items())]
-
-        yield _Source(
-            name=seq.root.name if seq.root.name and not seq.root.name.startswith("posetrellis-seq-") else path.name,
-            rig=seq.rig,
-            indices=list(seq.indices),
-            read_frame=seq.read_frame,
-            backgrounds={c: seq.background_frames(c) for c in seq.cameras},
-            truth=truth,
-            read_mask=seq.read_mask if seq.has_masks else None,
-        )
-
-
-def _canonical(name: str) -> str:
-    return re.sub(r"[^a-z0-9]", "", name.lower())
-
-
-def _fit_image(image: NDArray[np.uint8], width: int, height: int) -> NDArray[np.uint8]:
-    """An image resized and padded as :func:`services.calibration.convert.fit_to_video` models a video."""
-    import cv2
-
-    h, w = image.shape[:2]
-    if (w, h) == (width, height):
-        return image
-    s = min(width / w, height / h)
-    cw, ch = max(1, round(w * s)), max(1, round(h * s))
-    out = np.zeros((height, width, 3), dtype=np.uint8)
-    x0, y0 = (width - cw) // 2, (height - ch) // 2
-    out[y0 : y0 + ch, x0 : x0 + cw] = cv2.resize(image, (cw, ch), interpolation=cv2.INTER_AREA)
-    return out
-
-
-@contextlib.contextmanager
-def _open_pose2sim(path: Path, background: str = "none") -> Iterator[_Source]:
-    """A Pose2Sim project as a source: TOML calibration fitted to the videos, TRC markers z-up.
-
-    ``background="extrinsics"`` seeds the background models with the extrinsic calibration photos.
-    """
-    import cv2
-
-    from services.calibration.convert import fit_to_video, read_toml
-    from services.geometry.camera import Rig
-    from services.io.sequence import Sequence
-
-    tomls = sorted((path / "calibration").glob("*.toml"))
-    if not tomls:
-        raise CliError(f"{path}: no calibration/*.toml")
-    videos = {
-        _canonical(p.stem): p for p in sorted((path / "videos").iterdir()) if p.suffix.lower() in (".mp4", ".avi")
-    }
-    fps = None
-    rig0 = read_toml(tomls[0])
-    cams = []
-    video_of: dict[str, Path] = {}
-    counts = []
-    notes = []
-    for cam in rig0.cameras:
-        video = videos.get(_canonical(cam.name))
-        if video is None:
-            raise CliError(f"{path}: no video for camera {cam.name!r} in videos/ ({', '.join(sorted(videos))})")
-        cap = cv2.VideoCapture(str(video))
-        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        counts.append(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)))
-        fps = fps or float(cap.get(cv2.CAP_PROP_FPS)) or None
-        cap.release()
-        if (w, h) != cam.size:
-            notes.append(f"{cam.name}: video {w}x{h}, calibration {cam.width}x{cam.height}: fitted (fit_to_video)")
-        cams.append(fit_to_video(cam, w, h))
-        video_of[cam.name] = video
-    rig = Rig(cameras=tuple(cams), fps=fps)
-    backgrounds: dict[str, list[NDArray[np.uint8]]] = {}
-    if background == "extrinsics":
-        photos = {
-            _canonical(p.stem.removesuffix("_ext")): p
-            for p in sorted((path / "calibration" / "extrinsics").glob("*"))
-            if p.suffix.lower() in (".png", ".jpg", ".jpeg")
-        }
-        for cam in cams:
-            photo = photos.get(_canonical(cam.name))
-            img = cv2.imread(str(photo)) if photo is not None else None
-            if img is None:
-                raise CliError(f"{path}: no extrinsic calibration photo for camera {cam.name!r}")
-            backgrounds[cam.name] = [_fit_image(np.asarray(img, dtype=np.uint8), cam.width, cam.height)]
-        notes.append("background models seeded with the extrinsic calibration photos (people stand elsewhere in them)")
-    n = min(counts)
-    seq = Sequence(root=path, rig=rig, indices=list(range(n)), source="videos", _videos=video_of)
-    markers = None
-    trcs = sorted(path.glob("reference_pose3d*/*.trc"))
-    if trcs:
-        from services.io.trc import read_trc
-
-        plain = [t for t in trcs if "filt" not in t.name] or trcs
-        trc = read_trc(plain[0], z_up=True)
-        markers = {m: trc.marker(m)[:n] for m in trc.markers}
-        notes.append(f"reference {plain[0].name} (Pose2Sim's own estimate, y-up converted to z-up; row k = frame k)")
-    try:
-        yield _Source(
-            name=path.name,
-            rig=rig,
-            indices=seq.indices,
-            read_frame=seq.read_frame,
-            backgrounds=backgrounds,
-            markers=markers,
-            notes=notes,
-        )
-    finally:
-        seq.close()
-
-
-# -- evaluation -------------------------------------------------------------------------------------------
-def _match(pred: NDArray[np.float64], true: NDArray[np.float64], radius: float) -> list[tuple[int, int]]:
-    from scipy.optimize import linear_sum_assignment
-
-    if len(pred) == 0 or len(true) == 0:
-        return []
-    d = np.linalg.norm(pred[:, None, :] - true[None, :, :], axis=2)
-    rows, cols = linear_sum_assignment(np.where(d <= radius, d, 1e6))
-    return [(int(r), int(c)) for r, c in zip(rows, cols, strict=True) if d[r, c] <= radius]
-
-
-def _iou(a: NDArray[np.bool_], b: NDArray[np.bool_]) -> float | None:
-    union = int((a | b).sum())
-    return None if union == 0 else int((a & b).sum()) / union
-
-
-def _stats(values: list[float]) -> dict[str, float | None]:
-    if not values:
-        return {"mean": None, "median": None, "p90": None}
-    v = np.asarray(values)
-    return {"mean": float(v.mean()), "median": float(np.median(v)), "p90": float(np.percentile(v, 90))}
-
-
-def _evaluate(src: _Source, config: Any, frames: int | None, radius: float) -> dict[str, Any]:
-    from tqdm import tqdm
-
-    from services.preprocess import chunk_bounds, preprocess_chunk
-
-    indices = src.indices[:frames] if frames else src.indices
-    n_gt = n_matched = n_det = n_fp = 0
-    err3: list[float] = []
-    err_xy: list[float] = []
-    iou_improved: list[float] = []
-    iou_raw: list[float] = []
-    total_ms: list[float] = []
-    cpu_ms: list[float] = []
-    warm_ms = 0.0
-    grid_ms = 0.0
-    read_s = 0.0
-    people_per_frame: list[int] = []
-    excluded = 0
-    ref: dict[str, list[float]] = {"hips_cm": [], "neck_cm": [], "torso_mid_cm": [], "hips_xy_cm": [], "dz_mid_cm": []}
-    ref_frames = ref_found = 0
-
-    def timed_read(camera: str, index: int) -> NDArray[np.uint8]:
-        nonlocal read_s
-        t = time.perf_counter()
-        img = src.read_frame(camera, index)
-        read_s += time.perf_counter() - t
-        return img
-
-    bar = tqdm(total=len(indices), desc=src.name, unit="frame", file=sys.stderr, disable=None, leave=False)
-    try:
-        for chunk in chunk_bounds(indices, config):
-            results = preprocess_chunk(
-                timed_read,
-                src.rig,
-                chunk,
-                indices,
-                config,
-                backgrounds=src.backgrounds or None,
-                progress=bar.update,
-            )
-            for res in results:
-                total_ms.append(res.timings_ms["total"])
-                cpu_ms.append(res.timings_ms["total_cpu"])
-                warm_ms += res.timings_ms.get("warmup", 0.0)
-                grid_ms += res.timings_ms.get("grid", 0.0)
-                people_per_frame.append(len(res.people))
-                excluded += len(src.rig) - len(res.cameras_used)
-                pred = np.array([p.position for p in res.people]).reshape(-1, 3)
-                n_det += len(pred)
-                if src.truth is not None:
-                    true = np.array(src.truth(res.index)).reshape(-1, 3)
-                    pairs = _match(pred, true, radius)
-                    n_gt += len(true)
-                    n_matched += len(pairs)
-                    n_fp += len(pred) - len(pairs)
-                    for r, c in pairs:
-                        err3.append(100 * float(np.linalg.norm(pred[r] - true[c])))
-                        err_xy.append(100 * float(np.linalg.norm(pred[r, :2] - true[c, :2])))
-                if src.read_mask is not None:
-                    for cam in src.rig.cameras:
-                        truth_mask = src.read_mask(cam.name, res.index)
-                        a = _iou(res.improved_mask(cam.name, truth_mask.shape), truth_mask)
-                        b = _iou(res.foreground[cam.name], truth_mask)
-                        if a is not None:
-                            iou_improved.append(a)
-                        if b is not None:
-                            iou_raw.append(b)
-                if src.markers is not None:
-                    k = res.index
-                    hips = 0.5 * (src.markers["RHip"][k] + src.markers["LHip"][k])
-                    neck = src.markers["Neck"][k]
-                    mid = 0.5 * (hips + neck)
-                    finite = bool(np.all(np.isfinite(mid)))
-                    ref_frames += finite
-                    if finite and len(pred):
-                        best = pred[np.argmin(np.linalg.norm(pred - mid, axis=1))]
-                        ref_found += bool(np.linalg.norm(best - mid) <= radius)
-                        ref["hips_cm"].append(100 * float(np.linalg.norm(best - hips)))
-                        ref["neck_cm"].append(100 * float(np.linalg.norm(best - neck)))
-                        ref["torso_mid_cm"].append(100 * float(np.linalg.norm(best - mid)))
-                        ref["hips_xy_cm"].append(100 * float(np.linalg.norm(best[:2] - hips[:2])))
-                        ref["dz_mid_cm"].append(100 * float(best[2] - mid[2]))
-    finally:
-        bar.close()
-    n = len(total_ms)
-    row: dict[str, Any] = {
-        "sequence": src.name,
-        "frames": n,
-        "cameras": len(src.rig),
-        "size": f"{src.rig.cameras[0].width}x{src.rig.cameras[0].height}",
-        "detections": n_det,
-        "people_per_frame": _stats([float(x) for x in people_per_frame]),
-        "cameras_excluded": excluded,
-        "ms_per_triplet": float(np.mean(total_ms)) if n else None,
-        "ms_per_triplet_p90": float(np.percentile(total_ms, 90)) if n else None,
-        "cpu_ms_per_triplet": float(np.mean(cpu_ms)) if n else None,
-        "ms_per_triplet_with_warmup": (sum(total_ms) + warm_ms) / n if n else None,
-        "grid_build_ms": grid_ms,
-        "read_ms_per_triplet": 1e3 * read_s / n if n else None,
-        "notes": src.notes,
-    }
-    if src.truth is not None:
-        row.update(
-            {
-                "true_people": n_gt,
-                "detection_rate": n_matched / n_gt if n_gt else None,
-                "false_positives": n_fp,
-                "false_positives_per_frame": n_fp / n if n else None,
-                "root_error_cm": _stats(err3),
-                "root_error_xy_cm": _stats(err_xy),
-            }
-        )
-    if src.read_mask is not None:
-        row["mask_iou_improved"] = float(np.mean(iou_improved)) if iou_improved else None
-        row["mask_iou_raw"] = float(np.mean(iou_raw)) if iou_raw else None
-    if src.markers is not None:
-        row["reference"] = {k: _stats(v) for k, v in ref.items()}
-        row["reference_found_rate"] = ref_found / ref_frames if ref_frames else None
-    return row
-
-
-# -- the command ---------------------------------------------------------------------------------------------
 def _config(args: argparse.Namespace) -> Any:
     from services.preprocess import PreprocessConfig
 
@@ -419,82 +73,8 @@ def _config(args: argparse.Namespace) -> Any:
     return PreprocessConfig.from_dict(base)
 
 
-def _pooled(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Figures over all sequences: detections and false positives summed, means weighted by frames or matches."""
-
-    def wmean(key: str, weight: str) -> float | None:
-        pairs = [(r[key], r[weight]) for r in rows if r.get(key) is not None and r.get(weight)]
-        total = sum(w for _, w in pairs)
-        return sum(v * w for v, w in pairs) / total if total else None
-
-    out: dict[str, Any] = {
-        "sequence": f"all ({len(rows)})",
-        "frames": sum(r["frames"] for r in rows),
-        "cameras": max((r["cameras"] for r in rows), default=0),
-        "ms_per_triplet": wmean("ms_per_triplet", "frames"),
-        "cpu_ms_per_triplet": wmean("cpu_ms_per_triplet", "frames"),
-        "ms_per_triplet_with_warmup": wmean("ms_per_triplet_with_warmup", "frames"),
-        "mask_iou_improved": wmean("mask_iou_improved", "frames"),
-        "mask_iou_raw": wmean("mask_iou_raw", "frames"),
-    }
-    truth = [r for r in rows if r.get("true_people") is not None]
-    if truth:
-        n_gt = sum(r["true_people"] for r in truth)
-        matched = [dict(r, matched=round((r["detection_rate"] or 0.0) * r["true_people"])) for r in truth]
-        n_matched = sum(r["matched"] for r in matched)
-        means = [(r["root_error_cm"]["mean"], r["matched"]) for r in matched if r["matched"]]
-        out.update(
-            {
-                "true_people": n_gt,
-                "detection_rate": n_matched / n_gt if n_gt else None,
-                "false_positives": sum(r["false_positives"] for r in truth),
-                "root_error_cm": {
-                    "mean": sum(v * w for v, w in means) / n_matched if n_matched else None,
-                    "median": None,
-                },
-            }
-        )
-    return out
-
-
-def _fmt(x: Any, spec: str) -> str:
-    return "-" if x is None else format(x, spec)
-
-
-def _print_table(rows: list[dict[str, Any]]) -> None:
-    head = (
-        f"{'sequence':<24} {'frames':>6} {'cams':>4} {'det.rate':>8} {'FP':>5} {'root cm':>8} {'med cm':>7} "
-        f"{'IoU impr':>8} {'IoU raw':>8} {'ms/trip':>8} {'cpu ms':>7} {'+warm':>7}"
-    )
-    print(head)
-    for r in [*rows, _pooled(rows)] if len(rows) > 1 else rows:
-        root = r.get("root_error_cm") or {}
-        print(
-            f"{r['sequence'][:24]:<24} {r['frames']:>6} {r['cameras']:>4} {_fmt(r.get('detection_rate'), '.3f'):>8} "
-            f"{_fmt(r.get('false_positives'), 'd'):>5} {_fmt(root.get('mean'), '.1f'):>8} "
-            f"{_fmt(root.get('median'), '.1f'):>7} {_fmt(r.get('mask_iou_improved'), '.3f'):>8} "
-            f"{_fmt(r.get('mask_iou_raw'), '.3f'):>8} {_fmt(r['ms_per_triplet'], '.1f'):>8} "
-            f"{_fmt(r['cpu_ms_per_triplet'], '.1f'):>7} "
-            f"{_fmt(r['ms_per_triplet_with_warmup'], '.1f'):>7}"
-        )
-    for r in rows:
-        for note in r.get("notes", []):
-            print(f"  {r['sequence']}: {note}")
-        if "reference" in r:
-            ref = r["reference"]
-            print(
-                f"  {r['sequence']}: a detection within --match-radius of the TRC's hips-neck midpoint in "
-                f"{_fmt(r['reference_found_rate'], '.0%')} of the frames, {r['people_per_frame']['mean']:.2f} "
-                f"detections/frame; nearest detection vs TRC: hips centre {_fmt(ref['hips_cm']['median'], '.1f')} cm "
-                f"(horizontal {_fmt(ref['hips_xy_cm']['median'], '.1f')}), "
-                f"neck {_fmt(ref['neck_cm']['median'], '.1f')} cm, "
-                f"hips-neck midpoint {_fmt(ref['torso_mid_cm']['median'], '.1f')} cm "
-                f"(height {_fmt(ref['dz_mid_cm']['median'], '+.1f')} cm); medians over frames"
-            )
-
-
 def _bench_preprocess(args: argparse.Namespace) -> int:
-    import cv2
+    from services.bench.preprocess import bench_preprocess, discover
 
     if args.frames is not None and args.frames < 1:
         raise CliError(f"--frames must be at least 1, got {args.frames}")
@@ -503,35 +83,17 @@ def _bench_preprocess(args: argparse.Namespace) -> int:
     if args.threads < 1:
         raise CliError(f"--threads must be at least 1, got {args.threads}")
     config = _config(args)
-    paths = _discover(args.data)
-    previous = cv2.getNumThreads()
-    cv2.setNumThreads(args.threads)
-    rows = []
     try:
-        for path in paths:
-            opener = _open_pose2sim(path, args.pose2sim_background) if _is_pose2sim(path) else _open_sequence(path)
-            with opener as src:
-                rows.append(_evaluate(src, config, args.frames, args.match_radius))
-    finally:
-        cv2.setNumThreads(previous)
-    _print_table(rows)
-    print(
-        f"(one core: cv2 threads {args.threads}; voxel {config.voxel_size_m * 100:g} cm, "
-        f"bgs_scale {config.bgs_scale:g}, "
-        f"chunks of {config.chunk_frames}; ms exclude reading the frames and building the grid; "
-        f"+warm adds the chunks' seeding and warm-up)"
+        paths = discover(args.data)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CliError(f"--data {args.data}: {exc}") from None
+    report = bench_preprocess(
+        paths,
+        config,
+        frames=args.frames,
+        match_radius=args.match_radius,
+        threads=args.threads,
+        pose2sim_background=args.pose2sim_background,
+        data=args.data,
     )
-    if args.json:
-        from services.io.files import write_json
-
-        write_json(
-            args.json,
-            {
-                "data": os.fspath(args.data),
-                "config": config.to_dict(),
-                "match_radius_m": args.match_radius,
-                "rows": rows,
-                "all": _pooled(rows),
-            },
-        )
-    return 0
+    return emit(report, args.json)

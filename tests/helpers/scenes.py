@@ -11,10 +11,10 @@ from pathlib import Path
 
 import numpy as np
 
+from services.bench.scenes import PART_COLOURS
 from services.body.model import N_DOF, POSE_INDEX, forward_kinematics
 from services.geometry.camera import Rig
 from services.geometry.rigs import default_rig
-from services.hypotheses.scenes import PART_COLOURS
 from services.io.calibration import write_calibration
 from services.io.sequence import GroundTruth, write_groundtruth, write_image
 from services.render.model import ModelRenderer

@@ -1,10 +1,8 @@
 import json
 
-import numpy as np
 import pytest
 
 from services.cli import main
-from services.cli.bench_preprocess import _fit_image, _match
 from tests.services.preprocess.scenes import Walker, make_scene
 
 
@@ -80,20 +78,6 @@ def test_a_folder_without_sequences_is_refused(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert main(["bench", "preprocess", "--data", str(tmp_path / "empty")]) == 2
     assert "holds no sequence" in capsys.readouterr().err
-
-
-def test_matching_is_one_to_one_within_the_radius():
-    pred = np.array([[0.0, 0.0, 1.2], [0.1, 0.0, 1.2], [3.0, 0.0, 1.2]])
-    true = np.array([[0.05, 0.0, 1.2], [2.0, 0.0, 1.2]])
-    assert _match(pred, true, 0.5) == [(0, 0)] or _match(pred, true, 0.5) == [(1, 0)]
-    assert _match(pred[:0], true, 0.5) == []
-
-
-def test_fit_image_letterboxes_like_the_pose2sim_videos():
-    img = np.full((1920, 1088, 3), 255, np.uint8)
-    out = _fit_image(img, 1080, 1920)
-    assert out.shape == (1920, 1080, 3)
-    assert out[:7].max() == 0 and out[-7:].max() == 0 and out[7:-7].min() == 255
 
 
 @pytest.mark.slow

@@ -3,6 +3,7 @@ import math
 import numpy as np
 import pytest
 
+from services.bench.scenes import render_views
 from services.body.model import forward_kinematics, joint_distance, wrap_angle
 from services.geometry.camera import Camera, OrthographicCamera, Rig
 from services.geometry.rigs import default_rig
@@ -11,7 +12,6 @@ from services.hypotheses.chamfer import distance_transform, score_pairs
 from services.hypotheses.config import HypothesisConfig
 from services.hypotheses.matching import viewer_angles
 from services.hypotheses.rigs import elevations_for_rig, working_point
-from services.hypotheses.scenes import render_views
 from services.render.model import ModelRenderer
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from services.bench.scenes import PART_COLOURS
 from services.body.model import N_DOF, POSE_INDEX
-from services.hypotheses.scenes import PART_COLOURS
 from services.preprocess.results import FramePreprocess, PersonDetection, PersonView
 from services.render.model import ModelRenderer
 from tests.helpers.scenes import small_rig

@@ -3,7 +3,8 @@
 :func:`render_views` renders people (the body model, part-coloured, over a textured background with
 sensor noise) in every camera of a rig and builds the :class:`~services.preprocess.results.FramePreprocess`
 that pre-processing would produce if it were perfect: the true silhouette as the improved mask, its
-bounding box grown by the margin as the ROI, the scale defined as in
+bounding box grown by the margin as the ROI (:func:`services.preprocess.views.mask_bounds` and
+:func:`~services.preprocess.views.grown_box`, as pre-processing grows its boxes), the scale defined as in
 :func:`services.preprocess.views.person_view`, visibility as there (at least ``min_visible_fraction`` of
 the person inside the image), and Canny edges of the image near the mask
 (:func:`services.preprocess.views.roi_edges`). The root estimate can be perturbed.
@@ -20,7 +21,7 @@ from services.geometry.camera import Rig
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.grid import pixels_per_metre
 from services.preprocess.results import FramePreprocess, PersonDetection, PersonView
-from services.preprocess.views import roi_edges
+from services.preprocess.views import grown_box, mask_bounds, roi_edges
 from services.render.model import ModelRenderer
 
 FloatArray = NDArray[np.float64]
@@ -125,20 +126,18 @@ def render_views(
             sil = masks[(k, cam.name)]
             ppm = pixels_per_metre(cam, estimate)
             scale = cfg.target_pixels_per_metre / ppm if cfg.scale_mode == "pixels_per_metre" else 1.0
-            if not sil.any():
+            bounds = mask_bounds(sil)
+            if bounds is None:
                 views.append(
                     PersonView(k, cam.name, (0, 0, 0, 0), scale, np.zeros((0, 0), bool), np.zeros((0, 0), bool), False)
                 )
                 continue
-            ys, xs = np.nonzero(sil)
-            lo, hi = np.array([xs.min(), ys.min()], float), np.array([xs.max(), ys.max()], float)
+            lo, hi = bounds
             if cfg.scale_mode == "height":
                 scale = cfg.target_height_px / max(1.0, hi[1] - lo[1])
-            m = cfg.roi_margin * (hi - lo)
-            u0, v0 = max(0, int(lo[0] - m[0])), max(0, int(lo[1] - m[1]))
-            u1, v1 = min(cam.width, int(hi[0] + m[0]) + 1), min(cam.height, int(hi[1] + m[1]) + 1)
-            box = (u0, v0, u1 - u0, v1 - v0)
-            mask = sil[v0:v1, u0:u1]
+            box = grown_box(lo, hi, cfg.roi_margin, cam.width, cam.height)
+            u0, v0, w, h = box
+            mask = sil[v0 : v0 + h, u0 : u0 + w]
             edges = roi_edges(images[cam.name], box, mask, cfg)
             visible = inside[(k, cam.name)] >= cfg.min_visible_fraction
             views.append(PersonView(k, cam.name, box, float(scale), mask, edges, bool(visible)))
