@@ -8,6 +8,7 @@ import pytest
 from services.bench.scenes import PART_COLOURS
 from services.body.model import N_DOF, POSE_INDEX
 from services.preprocess.results import FramePreprocess, PersonDetection, PersonView
+from services.preprocess.views import mask_roi
 from services.render.model import ModelRenderer
 from tests.helpers.scenes import small_rig
 
@@ -33,19 +34,16 @@ def render_frame(pose: np.ndarray, root: np.ndarray, pad: float = 0.15):
     for cam in rig.cameras:
         out = renderer.render(cam, pose, root)
         sil = out.labels > 0
-        rows, cols = np.nonzero(sil)
-        h, w = rows.max() - rows.min() + 1, cols.max() - cols.min() + 1
-        u0, v0 = max(cols.min() - int(pad * w), 0), max(rows.min() - int(pad * h), 0)
-        u1, v1 = min(cols.max() + int(pad * w) + 1, cam.width), min(rows.max() + int(pad * h) + 1, cam.height)
+        u0, v0, w, h = box = mask_roi(sil, pad)
         edges = out.edges(internal=True)
         views.append(
             PersonView(
                 person=0,
                 camera=cam.name,
-                bbox=(int(u0), int(v0), int(u1 - u0), int(v1 - v0)),
+                bbox=box,
                 scale=1.0,
-                mask=sil[v0:v1, u0:u1],
-                edges=edges[v0:v1, u0:u1],
+                mask=sil[v0 : v0 + h, u0 : u0 + w],
+                edges=edges[v0 : v0 + h, u0 : u0 + w],
                 visible=True,
             )
         )
