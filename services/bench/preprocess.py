@@ -1,6 +1,6 @@
 """People detection, root error, mask IoU and speed of pre-processing (``posetrellis bench preprocess``).
 
-``--data`` is a sequence (folder or archive), a folder of sequences, or a Pose2Sim project folder
+The data is a sequence (folder or archive), a folder of sequences, or a Pose2Sim project folder
 (``Config.toml``, ``calibration/*.toml``, ``videos/cam*.mp4``, optional ``reference_pose3d*/*.trc``).
 Per sequence, in chunks of ``chunk_frames`` as the job pipeline cuts them:
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from services.bench.report import BenchReport
 from services.cli.errors import CliError
 
 
@@ -40,8 +41,8 @@ def _register_render(bsub: Any) -> None:
     r.set_defaults(handler=_bench_render)
 
 
-def emit(report: Any, json_path: str | None) -> int:
-    """Print a :class:`services.bench.report.BenchReport`'s lines and write its document to ``json_path`` if given."""
+def emit(report: BenchReport, json_path: str | None) -> int:
+    """Print a benchmark report's lines and write its document to ``json_path`` if given."""
     for line in report.lines:
         print(line)
     if json_path:
