@@ -42,6 +42,8 @@ FORBIDDEN = (
     "services.persistence",
     "workers",
     "api",
+    "services.bench",
+    "services.cli",
 )
 
 
