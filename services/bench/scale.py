@@ -87,17 +87,20 @@ def _measure(
     batch_size: int,
 ) -> BenchReport:
     from services.io.sequence import open_sequence
-    from services.jobs import service
+    from services.jobs import submit
     from services.jobs.queue import client
     from services.jobs.simulate import simulate_batch, simulate_makespan
+    from services.jobs.status import wait
     from services.persistence import repositories as repo
     from services.persistence.db import transaction
-    from services.pipeline.config import PipelineConfig
+    from services.persistence.schema import upgrade_database
+    from services.persistence.storage import store_sequence
+    from services.pipeline.config import job_config
     from services.pipeline.run import run_direct
 
-    config = PipelineConfig(name="s-det", chunk_size=chunk_size)
+    config = job_config("s-det", chunk_size=chunk_size)
     settings.ensure_home()
-    service.upgrade_database(settings.database_url)
+    upgrade_database(settings.database_url)
     app = client(settings)
 
     with open_sequence(seq_path) as seq:
@@ -113,11 +116,14 @@ def _measure(
     chunk_seconds: list[float] = []
     traj_seconds = 0.0
     for n in workers:
-        job_id = service.submit(settings, seq_path, config)
+        stored = store_sequence(seq_path, settings.sequences_dir)
+        with transaction(settings.database_url) as s:
+            job_id = submit.create_job(s, submit.record_sequence(s, stored).id, config).id
         with local_workers(settings, n):
             start = time.perf_counter()
-            service.enqueue(settings, app, job_id)
-            status = service.wait(settings, app, job_id, poll=0.05)
+            with transaction(settings.database_url) as s:
+                submit.enqueue(s, app, job_id)
+            status = wait(settings, app, job_id, poll=0.05)
             wall = time.perf_counter() - start
         if status["status"] != "done":
             raise JobFailed(f"job {job_id} failed: {status['error']}")

@@ -69,19 +69,23 @@ def bench_verify(
     from services.hypotheses import generate_candidates, load_library
     from services.io.likelihoods import read_likelihoods
     from services.io.sequence import open_sequence
-    from services.pipeline.config import PipelineConfig
+    from services.pipeline.config import LibraryRef, job_config
     from services.pipeline.evaluate import match_people
     from services.pipeline.frames import sequence_frames
-    from services.verify import Measurer, VerifyConfig, observe, verify
+    from services.verify import Measurer, observe, verify
 
     if frames < 1 or stride < 1:
         raise ValueError("frames and stride must be at least 1")
     lib = load_library(library)
     fit = read_likelihoods(likelihoods) if likelihoods else read_likelihoods()
-    base = PipelineConfig(library=str(library), library_hash=lib.content_hash, likelihoods=fit)
-    base_verify = base.verify if fit.expand_margin is None else replace(base.verify, expand_margin=fit.expand_margin)
-    vconf = VerifyConfig.from_dict({**base_verify.to_dict(), **(overrides or {})})
-    config = replace(base, verify=vconf)
+    # the job's configuration, built as every job's is (the fit's clustering threshold unless overridden)
+    config = job_config(
+        "s-det",
+        {"verify": dict(overrides or {})},
+        library=LibraryRef(str(library), lib.content_hash),
+        likelihoods=fit,
+    )
+    vconf = config.verify
     exhaustive = replace(vconf, cluster=False)
     measurer = Measurer(vconf)
     rows: list[dict[str, Any]] = []

@@ -22,8 +22,8 @@ from services.persistence import repositories as repo
 from services.persistence.db import transaction
 from services.persistence.models import Job, SequenceRecord, utcnow
 from services.pipeline.config import PipelineConfig
+from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.result import build_result
-from services.pipeline.run import sequence_backgrounds
 from services.pipeline.stages import TrajectoryStage, detect_chunk
 from services.settings import Settings
 

@@ -8,14 +8,10 @@ from typing import Any
 from services.hypotheses import Library
 from services.io.sequence import Sequence
 from services.pipeline.config import PipelineConfig, job_chunks
+from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.records import FrameObservation
 from services.pipeline.result import build_result
 from services.pipeline.stages import TrajectoryStage, detect_chunk
-
-
-def sequence_backgrounds(seq: Sequence) -> dict[str, Any] | None:
-    bgs = {c: seq.background_frames(c) for c in seq.cameras}
-    return bgs if any(bgs.values()) else None
 
 
 def run_direct(

@@ -12,9 +12,10 @@ from services.hypotheses import load_library
 from services.io.records import decode_observation, decode_state, encode_observation, encode_state
 from services.io.sequence import open_sequence
 from services.pipeline.config import LibraryRef, job_chunks, job_config
+from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.records import FrameObservation, Hypotheses, TrajectoryState
 from services.pipeline.result import build_result
-from services.pipeline.run import run_direct, sequence_backgrounds
+from services.pipeline.run import run_direct
 from services.pipeline.stages import TrajectoryStage, detect_chunk, trajectory_step
 from services.verify import Measurer, observations, score, verify
 from tests.helpers.scenes import write_scene
