@@ -27,12 +27,11 @@ from numpy.typing import NDArray
 
 from services.body.model import N_DOF, wrap_angle
 from services.geometry.camera import Camera, Rig
-from services.hypotheses.chamfer import score_pairs
+from services.hypotheses.chamfer import score_pairs, template_distance
 from services.hypotheses.config import HypothesisConfig
 from services.hypotheses.library import Library
 from services.hypotheses.matching import Canvas, make_canvas, match_canvas, viewer_angles
 from services.hypotheses.rigs import working_point
-from services.hypotheses.tree import _score_one
 from services.preprocess.results import FramePreprocess, PersonView
 from services.render.model import silhouette_edges
 
@@ -299,7 +298,7 @@ def _expand_kernel(
                         d = memo[o][t]
                     else:
                         d = min(
-                            _score_one(
+                            template_distance(
                                 dts[o], tpl_ptr[o], tpl_pts[o], t, xy[o, r, 0], xy[o, r, 1], tau, limits[o], stride
                             ),
                             limits[o],

@@ -21,6 +21,8 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from services.render.contour import chamfer_sum
+
 FloatImage = NDArray[np.float32]
 IntArray = NDArray[np.int64]
 
@@ -100,16 +102,12 @@ def quantised_dts(
     r = int(np.ceil(cap))
     g = np.arange(-r, r + 1, dtype=np.float64)
     table = np.rint(np.minimum(np.hypot(g[None, :], g[:, None]), cap) * DT_QUANT).astype(np.uint8)
-    out = np.empty((len(ids), height, width), dtype=np.uint8)
-    _capped_dts(
-        np.ascontiguousarray(ptr, dtype=np.int64),
-        np.ascontiguousarray(pts, dtype=np.int16),
-        np.ascontiguousarray(ids, dtype=np.int64),
-        int(cx),
-        int(cy),
-        table,
-        out,
-    )
+    if width < 1 or height < 1:
+        raise ValueError(f"the image size must be positive, got {width}x{height}")
+    p, q = check_templates(ptr, pts)
+    t = check_template_ids(ids, p, len(q), "ids")
+    out = np.empty((len(t), height, width), dtype=np.uint8)
+    _capped_dts(p, q, t, int(cx), int(cy), table, out)
     return out
 
 
@@ -124,7 +122,97 @@ def quantised_dts_reference(
     return out
 
 
+# -- checks at the public entries (numba does not bounds-check) ------------------------------------------
+def _int_array(x: object, name: str, ndim: int = 1) -> IntArray:
+    a = np.asarray(x)
+    if a.dtype.kind not in "iu" or a.ndim != ndim:
+        raise ValueError(f"{name} must be a {ndim}-D integer array, got {a.dtype} with shape {a.shape}")
+    return np.ascontiguousarray(a, dtype=np.int64)
+
+
+def check_templates(ptr: object, pts: object) -> tuple[IntArray, NDArray[np.int16]]:
+    """CSR templates as the kernels take them: ``ptr (N + 1,)`` int64 and ``pts (M, 2)`` int16.
+
+    Raises ``ValueError`` when ``ptr`` is no 1-D integer array of at least one offset or ``pts`` no
+    ``(M, 2)`` integer array (of values that fit int16). Which offsets are valid is checked where
+    templates are used (:func:`check_template_ids`).
+    """
+    p = _int_array(ptr, "ptr (template offsets)")
+    if p.size < 1:
+        raise ValueError("ptr (template offsets) must hold N + 1 offsets, got an empty array")
+    q = np.asarray(pts)
+    if q.dtype.kind not in "iu" or q.ndim != 2 or q.shape[1] != 2:
+        raise ValueError(f"pts (template points) must be an (M, 2) integer array, got {q.dtype} with shape {q.shape}")
+    if q.dtype != np.int16 and q.size and (q.min() < -32768 or q.max() > 32767):
+        raise ValueError("pts (template points) must fit int16 (pixel offsets within +-32767)")
+    return p, np.ascontiguousarray(q, dtype=np.int16)
+
+
+def check_template_ids(ids: object, ptr: IntArray, n_points: int, name: str = "tpl") -> IntArray:
+    """Template ids as int64, each naming a template of ``ptr`` whose points lie in ``0..n_points``.
+
+    Raises ``ValueError`` for ids outside ``0..N-1`` or offsets that are decreasing or outside the points.
+    """
+    t = _int_array(ids, name)
+    n = len(ptr) - 1
+    if t.size:
+        if t.min() < 0 or t.max() >= n:
+            raise ValueError(f"{name} must name templates 0..{n - 1}, got values {t.min()}..{t.max()}")
+        lo, hi = ptr[t], ptr[t + 1]
+        if lo.min() < 0 or hi.max() > n_points or np.any(hi < lo):
+            raise ValueError(f"ptr must hold non-decreasing offsets into the {n_points} template points")
+    return t
+
+
+def _image(a: object, name: str) -> FloatImage:
+    img = np.asarray(a)
+    if img.ndim != 2 or img.dtype.kind not in "biuf":
+        raise ValueError(f"{name} must be a 2-D numeric image, got {img.dtype} with shape {img.shape}")
+    return np.ascontiguousarray(img, dtype=np.float32)
+
+
+def _dt_stack(dts: object, n: int, name: str = "dts") -> NDArray[np.uint8]:
+    d = np.asarray(dts)
+    if d.dtype != np.uint8 or d.ndim != 3:
+        raise ValueError(f"{name} must be (N, H, W) uint8 distance images, got {d.dtype} with shape {d.shape}")
+    if d.shape[0] < n:
+        raise ValueError(f"{name} holds {d.shape[0]} distance images, {n} are needed")
+    return np.ascontiguousarray(d)
+
+
 # -- template-at-position scores -----------------------------------------------------------------------
+@numba.njit(cache=True, nogil=True)
+def template_distance(
+    dt: NDArray[np.float32],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    t: int,
+    x0: int,
+    y0: int,
+    tau: float,
+    limit: float,
+    stride: int = 1,
+) -> float:
+    """Chamfer distance (pixels) of template ``t`` at ``(x0, y0)``; ``inf`` once certainly above ``limit``.
+
+    The mean of :func:`services.render.contour.chamfer_sum` over the template's points (every
+    ``stride``-th with ``stride`` > 1), ``tau`` for an empty template; the sum stops as soon as it
+    passes ``limit`` times the number of points (``limit = inf``: exact). Compiled, for use inside
+    kernels; ``t`` must name a template of ``ptr`` (checked: ``ValueError``).
+    """
+    if t < 0 or t + 1 >= ptr.shape[0]:
+        raise ValueError("template_distance: template id outside ptr")
+    a, b = ptr[t], ptr[t + 1]
+    n = (b - a + stride - 1) // stride
+    if n <= 0:
+        return tau
+    budget = limit * n
+    s = chamfer_sum(dt, pts, a, b, stride, x0, y0, tau, budget)
+    if s > budget:
+        return np.inf
+    return s / n
+
+
 @numba.njit(cache=True, nogil=True)
 def _score_pairs(
     dt: NDArray[np.float32],
@@ -137,30 +225,8 @@ def _score_pairs(
     limit: float,
     out: NDArray[np.float64],
 ) -> None:
-    height, width = dt.shape
     for k in range(tpl.shape[0]):
-        t = tpl[k]
-        a, b = ptr[t], ptr[t + 1]
-        n = b - a
-        if n == 0:
-            out[k] = tau
-            continue
-        budget = limit * n
-        x0, y0 = xs[k], ys[k]
-        s = 0.0
-        stopped = False
-        for i in range(a, b):
-            u = x0 + pts[i, 0]
-            v = y0 + pts[i, 1]
-            if 0 <= u < width and 0 <= v < height:
-                d = dt[v, u]
-                s += d if d < tau else tau
-            else:
-                s += tau
-            if s > budget:
-                stopped = True
-                break
-        out[k] = np.inf if stopped else s / n
+        out[k] = template_distance(dt, ptr, pts, tpl[k], xs[k], ys[k], tau, limit, 1)
 
 
 def score_pairs(
@@ -190,19 +256,20 @@ def score_pairs(
     Returns
     -------
     (K,) float64 array, pixels
+
+    Raises
+    ------
+    ValueError
+        When an array has the wrong shape or dtype or ``tpl`` names a template that does not exist.
     """
-    out = np.empty(len(tpl), dtype=np.float64)
-    _score_pairs(
-        np.ascontiguousarray(dt, dtype=np.float32),
-        np.ascontiguousarray(ptr, dtype=np.int64),
-        np.ascontiguousarray(pts, dtype=np.int16),
-        np.ascontiguousarray(tpl, dtype=np.int64),
-        np.ascontiguousarray(xs, dtype=np.int64),
-        np.ascontiguousarray(ys, dtype=np.int64),
-        float(tau),
-        float(limit),
-        out,
-    )
+    image = _image(dt, "dt")
+    p, q = check_templates(ptr, pts)
+    t = check_template_ids(tpl, p, len(q))
+    x, y = _int_array(xs, "xs"), _int_array(ys, "ys")
+    if x.shape != t.shape or y.shape != t.shape:
+        raise ValueError(f"tpl, xs and ys must have the same length, got {t.shape}, {x.shape} and {y.shape}")
+    out = np.empty(len(t), dtype=np.float64)
+    _score_pairs(image, p, q, t, x, y, float(tau), float(limit), out)
     return out
 
 
@@ -246,7 +313,6 @@ def _score_window(
     best_x: IntArray,
     best_y: IntArray,
 ) -> None:
-    height, width = dt.shape
     for k in range(tpl.shape[0]):
         t = tpl[k]
         a, b = ptr[t], ptr[t + 1]
@@ -256,18 +322,12 @@ def _score_window(
         by = y0
         for y in range(y0, y1 + 1):
             for x in range(x0, x1 + 1):
-                s = 0.0
-                for i in range(a, b):
-                    u = x + pts[i, 0]
-                    v = y + pts[i, 1]
-                    if 0 <= u < width and 0 <= v < height:
-                        d = dt[v, u]
-                        s += d if d < tau else tau
-                    else:
-                        s += tau
-                    if s >= bs * n:
-                        break
-                m = s / n if n > 0 else tau
+                if n > 0:
+                    # a position whose running sum reaches the best so far cannot beat it: stop there
+                    # (the bound just below bs * n makes the sum's "exceeds" mean "reaches")
+                    m = chamfer_sum(dt, pts, a, b, 1, x, y, tau, np.nextafter(bs * n, -np.inf)) / n
+                else:
+                    m = tau
                 if m < bs:
                     bs = m
                     bx = x
@@ -299,44 +359,33 @@ def best_in_window(
         The best position (the first in row-major order among equals).
     """
     x0, x1, y0, y1 = (int(v) for v in window)
-    k = len(tpl)
+    image = _image(dt, "dt")
+    p, q = check_templates(ptr, pts)
+    t = check_template_ids(tpl, p, len(q))
+    k = len(t)
     best = np.empty(k)
     bx = np.empty(k, dtype=np.int64)
     by = np.empty(k, dtype=np.int64)
-    _score_window(
-        np.ascontiguousarray(dt, dtype=np.float32),
-        np.ascontiguousarray(ptr, dtype=np.int64),
-        np.ascontiguousarray(pts, dtype=np.int16),
-        np.ascontiguousarray(tpl, dtype=np.int64),
-        x0,
-        x1,
-        y0,
-        y1,
-        float(tau),
-        best,
-        bx,
-        by,
-    )
+    _score_window(image, p, q, t, x0, x1, y0, y1, float(tau), best, bx, by)
     return best, bx, by
 
 
 # -- template-to-template distances (clustering) --------------------------------------------------------------
 @numba.njit(cache=True, nogil=True)
 def _directed_q(dtq: NDArray[np.uint8], pts: NDArray[np.int16], a: int, b: int, cx: int, cy: int) -> float:
-    height, width = dtq.shape
-    cap = 255.0
-    s = 0.0
-    for i in range(a, b):
-        u = cx + pts[i, 0]
-        v = cy + pts[i, 1]
-        if 0 <= u < width and 0 <= v < height:
-            s += dtq[v, u]
-        else:
-            s += cap
-    return s / max(b - a, 1) / 16.0
+    # the distance images hold 1/16 pixel, capped at 255 (a point outside counts the cap)
+    return chamfer_sum(dtq, pts, a, b, 1, cx, cy, 255.0, np.inf) / max(b - a, 1) / DT_QUANT
 
 
 @numba.njit(cache=True, nogil=True)
+def _symmetric_q(
+    dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], i: int, j: int, di: int, dj: int, cx: int, cy: int
+) -> float:
+    d1 = _directed_q(dts[dj], pts, ptr[i], ptr[i + 1], cx, cy)
+    d2 = _directed_q(dts[di], pts, ptr[j], ptr[j + 1], cx, cy)
+    return max(d1, d2)
+
+
 def symmetric_q(
     dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], i: int, j: int, di: int, dj: int, cx: int, cy: int
 ) -> float:
@@ -344,9 +393,12 @@ def symmetric_q(
 
     ``dts[di]`` and ``dts[dj]`` are their quantised distance images (:func:`quantised_dts`).
     """
-    d1 = _directed_q(dts[dj], pts, ptr[i], ptr[i + 1], cx, cy)
-    d2 = _directed_q(dts[di], pts, ptr[j], ptr[j + 1], cx, cy)
-    return max(d1, d2)
+    p, q = check_templates(ptr, pts)
+    check_template_ids([i, j], p, len(q), "i, j")
+    d = _dt_stack(dts, 0)
+    if not (0 <= di < len(d) and 0 <= dj < len(d)):
+        raise ValueError(f"di and dj must index the {len(d)} distance images, got {di} and {dj}")
+    return float(_symmetric_q(d, p, q, int(i), int(j), int(di), int(dj), int(cx), int(cy)))
 
 
 def symmetric_reference(
@@ -366,7 +418,6 @@ def symmetric_reference(
     return max(directed(i, j), directed(j, i))
 
 
-@numba.njit(cache=True, nogil=True)
 def leader_clusters_bounded(
     order: IntArray,
     knn: IntArray,
@@ -409,7 +460,42 @@ def leader_clusters_bounded(
         The leader of each item (leaders lead themselves).
     radius : (N,) float64 array
         The new radius of each leader (other items keep theirs).
+
+    Raises
+    ------
+    ValueError
+        When ``order`` is no permutation, ``knn`` names items that do not exist, or ``dts``,
+        ``ptr`` or ``radius`` do not hold one entry per item.
     """
+    o = _int_array(order, "order")
+    n = len(o)
+    if not np.array_equal(np.sort(o), np.arange(n)):
+        raise ValueError(f"order must be a permutation of 0..{n - 1}")
+    k = _int_array(knn, "knn", ndim=2)
+    if k.shape[0] != n or (k.size and (k.min() < -1 or k.max() >= n)):
+        raise ValueError(f"knn must be ({n}, k) with values in -1..{n - 1}, got shape {k.shape}")
+    p, q = check_templates(ptr, pts)
+    check_template_ids(np.arange(n), p, len(q), "items")
+    d = _dt_stack(dts, n)
+    r = np.ascontiguousarray(radius, dtype=np.float64)
+    if r.shape != (n,):
+        raise ValueError(f"radius must be ({n},), got {r.shape}")
+    return _leader_clusters_bounded(o, k, d, p, q, int(cx), int(cy), float(tau), r, float(max_radius))
+
+
+@numba.njit(cache=True, nogil=True)
+def _leader_clusters_bounded(
+    order: IntArray,
+    knn: IntArray,
+    dts: NDArray[np.uint8],
+    ptr: IntArray,
+    pts: NDArray[np.int16],
+    cx: int,
+    cy: int,
+    tau: float,
+    radius: NDArray[np.float64],
+    max_radius: float,
+) -> tuple[IntArray, NDArray[np.float64]]:
     n = order.shape[0]
     leader = np.full(n, -1, dtype=np.int64)
     out = radius.copy()
@@ -422,7 +508,7 @@ def leader_clusters_bounded(
             j = knn[i, kk]
             if j < 0 or leader[j] >= 0:
                 continue
-            d = symmetric_q(dts, ptr, pts, i, j, i, j, cx, cy)
+            d = _symmetric_q(dts, ptr, pts, i, j, i, j, cx, cy)
             if d <= tau and d + radius[j] <= max_radius:
                 leader[j] = i
                 if d + radius[j] > out[i]:
@@ -470,28 +556,48 @@ def leader_clusters_bounded_reference(
 
 
 @numba.njit(cache=True, nogil=True)
-def pairwise_q(
+def _pairwise_q(
     dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, cx: int, cy: int
 ) -> NDArray[np.float64]:
-    """Symmetric chamfer between all pairs of templates ``ids`` (``dts`` in the order of ``ids``)."""
     m = ids.shape[0]
     out = np.zeros((m, m))
     for a in range(m):
         for b in range(a + 1, m):
-            d = symmetric_q(dts, ptr, pts, ids[a], ids[b], a, b, cx, cy)
+            d = _symmetric_q(dts, ptr, pts, ids[a], ids[b], a, b, cx, cy)
             out[a, b] = d
             out[b, a] = d
     return out
 
 
+def pairwise_q(
+    dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, cx: int, cy: int
+) -> NDArray[np.float64]:
+    """Symmetric chamfer between all pairs of templates ``ids`` (``dts`` in the order of ``ids``): ``(m, m)``."""
+    p, q = check_templates(ptr, pts)
+    t = check_template_ids(ids, p, len(q), "ids")
+    out: NDArray[np.float64] = _pairwise_q(_dt_stack(dts, len(t)), p, q, t, int(cx), int(cy))
+    return out
+
+
 @numba.njit(cache=True, nogil=True)
-def row_q(
+def _row_q(
     dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, a: int, cx: int, cy: int
 ) -> NDArray[np.float64]:
-    """Symmetric chamfer from template ``ids[a]`` to every template of ``ids`` (``dts`` in the order of ``ids``)."""
     m = ids.shape[0]
     out = np.zeros(m)
     for b in range(m):
         if b != a:
-            out[b] = symmetric_q(dts, ptr, pts, ids[a], ids[b], a, b, cx, cy)
+            out[b] = _symmetric_q(dts, ptr, pts, ids[a], ids[b], a, b, cx, cy)
+    return out
+
+
+def row_q(
+    dts: NDArray[np.uint8], ptr: IntArray, pts: NDArray[np.int16], ids: IntArray, a: int, cx: int, cy: int
+) -> NDArray[np.float64]:
+    """Symmetric chamfer from template ``ids[a]`` to every template of ``ids`` (``dts`` in the order of ``ids``)."""
+    p, q = check_templates(ptr, pts)
+    t = check_template_ids(ids, p, len(q), "ids")
+    if not 0 <= a < len(t):
+        raise ValueError(f"a must index ids (0..{len(t) - 1}), got {a}")
+    out: NDArray[np.float64] = _row_q(_dt_stack(dts, len(t)), p, q, t, int(a), int(cx), int(cy))
     return out

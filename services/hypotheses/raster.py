@@ -6,8 +6,9 @@ filled row by row over the pixel centres it covers (the coverage rule of
 same mesh the result equals :meth:`services.render.model.ModelRenderer.silhouettes_orthographic`
 up to pixel centres lying exactly on an edge. :func:`fill_reference` is the same in plain Python.
 
-Contours are the silhouette's boundary pixels as in :func:`services.render.model.silhouette_edges`
-(foreground pixels with a 4-neighbour in the background, the image border counting as background).
+Contours are the silhouette's contour pixels (:func:`services.render.contour.is_contour`: foreground
+pixels with a 4-neighbour in the background, the image border counting as background), as in
+:func:`services.render.model.silhouette_edges` and verification.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from numpy.typing import NDArray
 
 from services.body.model import DEFAULT_BODY, BodyMesh, BodyModel, as_poses, body_mesh, part_transforms
 from services.geometry.camera import OrthographicCamera
+from services.render.contour import is_contour
 
 BoolArray = NDArray[np.bool_]
 
@@ -80,10 +82,23 @@ def _fill_batch(uv: NDArray[np.float64], faces: NDArray[np.int32], out: NDArray[
 def fill_triangles(
     uv: NDArray[np.float64], faces: NDArray[np.int32], width: int, height: int, cull: bool = False
 ) -> BoolArray:
-    """The compiled triangle fill of one mesh: ``(height, width)`` bool."""
+    """The compiled triangle fill of one mesh: ``(height, width)`` bool.
+
+    Raises ``ValueError`` unless ``uv`` is ``(V, 2)``, ``faces`` an ``(F, 3)`` integer array of
+    vertex indices below ``V`` and the size positive.
+    """
+    uv_a = np.ascontiguousarray(uv, dtype=np.float64)
+    f = np.asarray(faces)
+    if uv_a.ndim != 2 or uv_a.shape[1] != 2:
+        raise ValueError(f"uv must be (V, 2), got {uv_a.shape}")
+    if f.dtype.kind not in "iu" or f.ndim != 2 or f.shape[1] != 3:
+        raise ValueError(f"faces must be an (F, 3) integer array, got {f.dtype} with shape {f.shape}")
+    if f.size and (f.min() < 0 or f.max() >= uv_a.shape[0]):
+        raise ValueError(f"faces must index the {uv_a.shape[0]} vertices, got values {f.min()}..{f.max()}")
+    if width < 1 or height < 1:
+        raise ValueError(f"the image size must be positive, got {width}x{height}")
     out = np.zeros((1, height, width), dtype=bool)
-    uv_b = np.ascontiguousarray(uv, dtype=np.float64)[None]
-    _fill_batch(uv_b, np.ascontiguousarray(faces, dtype=np.int32), out, cull)
+    _fill_batch(uv_a[None], np.ascontiguousarray(f, dtype=np.int32), out, cull)
     return out[0]
 
 
@@ -106,19 +121,7 @@ def _contours(masks: NDArray[np.bool_], cx: int, cy: int, ptr: NDArray[np.int64]
         m = masks[n]
         for r in range(height):
             for c in range(width):
-                if not m[r, c]:
-                    continue
-                edge = (
-                    r == 0
-                    or c == 0
-                    or r == height - 1
-                    or c == width - 1
-                    or not m[r - 1, c]
-                    or not m[r + 1, c]
-                    or not m[r, c - 1]
-                    or not m[r, c + 1]
-                )
-                if edge:
+                if is_contour(m, r, c):
                     if k >= pts.shape[0]:
                         return -1
                     pts[k, 0] = c - cx

@@ -24,7 +24,14 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from services.hypotheses.chamfer import best_in_window, score_pairs
+from services.hypotheses.chamfer import (
+    _int_array,
+    best_in_window,
+    check_template_ids,
+    check_templates,
+    score_pairs,
+    template_distance,
+)
 from services.hypotheses.cluster import kmeans, medoid
 
 FloatArray = NDArray[np.float64]
@@ -305,42 +312,6 @@ def match_brute_force(
 
 
 @numba.njit(cache=True, nogil=True)
-def _score_one(
-    dt: NDArray[np.float32],
-    ptr: IntArray,
-    pts: NDArray[np.int16],
-    t: int,
-    x0: int,
-    y0: int,
-    tau: float,
-    limit: float,
-    stride: int = 1,
-) -> float:
-    """Chamfer distance of template ``t`` at ``(x0, y0)`` (``inf`` once certainly above ``limit``).
-
-    With ``stride`` > 1, every ``stride``-th template point only.
-    """
-    height, width = dt.shape
-    a, b = ptr[t], ptr[t + 1]
-    n = (b - a + stride - 1) // stride
-    if n == 0:
-        return tau
-    budget = limit * n
-    s = 0.0
-    for i in range(a, b, stride):
-        u = x0 + pts[i, 0]
-        v = y0 + pts[i, 1]
-        if 0 <= u < width and 0 <= v < height:
-            d = dt[v, u]
-            s += d if d < tau else tau
-        else:
-            s += tau
-        if s > budget:
-            return np.inf
-    return s / n
-
-
-@numba.njit(cache=True, nogil=True)
 def _keep_best(
     d: NDArray[np.float64], xs: IntArray, ys: IntArray, count: int, thr: float, k: int, out: IntArray
 ) -> int:
@@ -442,7 +413,7 @@ def _traverse(
                 px[c] = xc + gx[ix]
                 py[c] = yc + gy[iy]
                 limit = min(thr[0], best) if ppn == 1 else thr[0]
-                pd[c] = _score_one(dt, tpl_ptr, tpl_pts, node_tpl[node], px[c], py[c], tau, limit)
+                pd[c] = template_distance(dt, tpl_ptr, tpl_pts, node_tpl[node], px[c], py[c], tau, limit)
                 if pd[c] < best:
                     best = pd[c]
                 c += 1
@@ -514,7 +485,7 @@ def _traverse(
                                 limit = min(limit, heap[0])
                             px[c] = x
                             py[c] = y
-                            pd[c] = _score_one(dt, tpl_ptr, tpl_pts, node_tpl[child], x, y, tau, limit)
+                            pd[c] = template_distance(dt, tpl_ptr, tpl_pts, node_tpl[child], x, y, tau, limit)
                             if pd[c] < best:
                                 best = pd[c]
                             c += 1
@@ -554,6 +525,50 @@ def _traverse(
             break
 
 
+def check_tree(
+    level_ptr: IntArray,
+    node_tpl: IntArray,
+    child_ptr: IntArray,
+    children: IntArray,
+    tpl_ptr: IntArray,
+    tpl_pts: NDArray[np.int16],
+    thresholds: FloatArray,
+    steps: tuple[int, ...],
+) -> tuple[IntArray, IntArray, IntArray, IntArray, IntArray, NDArray[np.int16], FloatArray, IntArray]:
+    """The arrays of a template tree as the compiled traversal takes them, checked.
+
+    Raises ``ValueError`` unless ``level_ptr`` starts at 0 and ends at the node count, every node
+    matches with an existing template, the children of each node but the leaves are distinct nodes
+    of the next level (each with one parent), and there is one threshold and one step (>= 1) per level.
+    """
+    lp = _int_array(level_ptr, "level_ptr")
+    levels = len(lp) - 1
+    nt = _int_array(node_tpl, "node_tpl")
+    n_nodes = len(nt)
+    if levels < 1 or lp[0] != 0 or lp[-1] != n_nodes or np.any(np.diff(lp) < 0):
+        raise ValueError(f"level_ptr must rise from 0 to the {n_nodes} nodes, got {lp.tolist()}")
+    tptr, tpts = check_templates(tpl_ptr, tpl_pts)
+    check_template_ids(nt, tptr, len(tpts), "node_tpl")
+    cp = _int_array(child_ptr, "child_ptr")
+    ch = _int_array(children, "children")
+    if len(cp) != n_nodes + 1 or (n_nodes and (cp[0] < 0 or cp[-1] > len(ch) or np.any(np.diff(cp) < 0))):
+        raise ValueError(f"child_ptr must hold {n_nodes + 1} non-decreasing offsets into the {len(ch)} children")
+    used = []
+    for level in range(levels - 1):
+        kids = ch[cp[lp[level]] : cp[lp[level + 1]]]
+        if kids.size and (kids.min() < lp[level + 1] or kids.max() >= lp[level + 2]):
+            raise ValueError(f"the children of level {level} must be nodes of level {level + 1}")
+        used.append(kids)
+    every = np.concatenate(used) if used else ch[:0]
+    if every.size and np.bincount(every).max() > 1:
+        raise ValueError("a node is the child of more than one parent (children must form a tree)")
+    thr = np.ascontiguousarray(thresholds, dtype=np.float64)
+    st = _int_array(np.asarray(steps), "steps")
+    if thr.shape != (levels,) or st.shape != (levels,) or np.any(st < 1):
+        raise ValueError(f"need {levels} thresholds and {levels} steps >= 1, got {thr.shape[0]} and {st.tolist()}")
+    return lp, nt, cp, ch, tptr, tpts, thr, st
+
+
 def match_tree(
     dt: NDArray[np.float32],
     centre: tuple[int, int],
@@ -575,7 +590,21 @@ def match_tree(
 
     Parameters as :func:`match_tree_reference`, which it equals (tests check this); with
     ``positions_per_node = 0`` (every passing position) it calls the reference.
+
+    Raises
+    ------
+    ValueError
+        When the tree's arrays do not form a tree over existing templates (:func:`check_tree`), or
+        ``dt`` is no image, or ``n_best`` or ``max_frontier`` is below 1.
     """
+    lp, nt, cp, ch, tptr, tpts, thr, st = check_tree(
+        level_ptr, node_tpl, child_ptr, children, tpl_ptr, tpl_pts, thresholds, steps
+    )
+    if n_best < 1 or max_frontier < 1:
+        raise ValueError(f"n_best and max_frontier must be >= 1, got {n_best} and {max_frontier}")
+    image = np.ascontiguousarray(dt, dtype=np.float32)
+    if image.ndim != 2:
+        raise ValueError(f"dt must be a 2-D image, got shape {image.shape}")
     if positions_per_node <= 0:
         return match_tree_reference(
             dt,
@@ -594,27 +623,27 @@ def match_tree(
             max_frontier,
             positions_per_node,
         )
-    levels = len(level_ptr) - 1
-    n_leaves = int(level_ptr[-1] - level_ptr[-2])
+    levels = len(lp) - 1
+    n_leaves = int(lp[-1] - lp[-2])
     leaf_d = np.full(n_leaves, np.inf)
     leaf_x = np.zeros(n_leaves, dtype=np.int64)
     leaf_y = np.zeros(n_leaves, dtype=np.int64)
     per_level = np.zeros((levels, 2), dtype=np.int64)
-    visited = np.zeros(int(level_ptr[-1]), dtype=np.bool_)
+    visited = np.zeros(int(lp[-1]), dtype=np.bool_)
     _traverse(
-        np.ascontiguousarray(dt, dtype=np.float32),
+        image,
         int(centre[0]),
         int(centre[1]),
-        grid_offsets(as_radii(radius)[0], int(steps[0])),
-        grid_offsets(as_radii(radius)[1], int(steps[0])),
-        np.asarray(level_ptr, dtype=np.int64),
-        np.asarray(node_tpl, dtype=np.int64),
-        np.asarray(child_ptr, dtype=np.int64),
-        np.asarray(children, dtype=np.int64),
-        np.asarray(tpl_ptr, dtype=np.int64),
-        np.asarray(tpl_pts, dtype=np.int16),
-        np.asarray(thresholds, dtype=np.float64),
-        np.asarray(steps, dtype=np.int64),
+        grid_offsets(as_radii(radius)[0], int(st[0])),
+        grid_offsets(as_radii(radius)[1], int(st[0])),
+        lp,
+        nt,
+        cp,
+        ch,
+        tptr,
+        tpts,
+        thr,
+        st,
         float(tau),
         int(positions_per_node),
         int(max_frontier),

@@ -25,6 +25,7 @@ from services.body.model import (
     posed_vertices,
 )
 from services.geometry.camera import Camera, OrthographicCamera
+from services.render.contour import contour_mask
 from services.render.raster import rasterize
 
 BoolImage = NDArray[np.bool_]
@@ -36,13 +37,10 @@ OCCLUSION_DEPTH_STEP = 0.04
 def silhouette_edges(mask: BoolImage) -> BoolImage:
     """Boundary pixels of a binary mask: foreground pixels with a 4-neighbour in the background.
 
-    Pixels on the image border count as bordering the background.
+    Pixels on the image border count as bordering the background (the contour pixel of
+    :mod:`services.render.contour`, which every contour of the model uses).
     """
-    m = np.asarray(mask, dtype=bool)
-    padded = np.pad(m, 1, constant_values=False)
-    interior = padded[:-2, 1:-1] & padded[2:, 1:-1] & padded[1:-1, :-2] & padded[1:-1, 2:]
-    out: BoolImage = m & ~interior
-    return out
+    return contour_mask(np.asarray(mask, dtype=bool))
 
 
 def occlusion_edges(

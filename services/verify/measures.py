@@ -26,6 +26,7 @@ from numpy.typing import NDArray
 from services.body.model import DEFAULT_BODY, PART_GROUPS, PART_NAMES, BodyMesh, BodyModel, body_mesh, posed_vertices
 from services.geometry.camera import Camera, Rig
 from services.preprocess.results import FramePreprocess
+from services.render.contour import chamfer_sum, contour_mask_reference, is_contour
 from services.render.model import silhouette_edges
 from services.render.raster import rasterize, rasterize_faces
 from services.verify.config import VerifyConfig
@@ -156,46 +157,40 @@ def _contour_sums(
     points: NDArray[np.int64],
     cap: float,
 ) -> tuple[FloatArray, float]:
-    """Chamfer sums of a rendered model against one observation.
-
-    A contour pixel is a model pixel with a 4-neighbour outside the model or on the window border.
-    Returns ``(sums, back)``: ``sums`` ``(1 + G, 2)`` holds the sum of ``distance`` over the contour
-    pixels and their count, in row 0 for all, in row ``1 + g`` for group ``g``; ``back`` is the mean over
-    ``points`` ``(M, 2)`` (rows, cols) of the distance to the nearest contour pixel, truncated at
-    ``cap`` (NaN without points or contour).
-    """
+    """:func:`contour_sums`, compiled and unchecked (the caller guarantees ``group_of`` covers the labels)."""
     height, width = labels.shape
     n_groups = int(group_of.max()) + 1
     out = np.zeros((1 + n_groups, 2))
-    rows = np.empty(height * width, dtype=np.int64)
-    cols = np.empty(height * width, dtype=np.int64)
+    # the contour pixels as (col, row) points, in row-major order, and the group of each
+    pts = np.empty((height * width, 2), dtype=np.int64)
+    grp = np.empty(height * width, dtype=np.int64)
     n = 0
     for r in range(height):
         for c in range(width):
-            lab = labels[r, c]
-            if lab == 0:
-                continue
-            edge = (
-                r == 0
-                or c == 0
-                or r == height - 1
-                or c == width - 1
-                or labels[r - 1, c] == 0
-                or labels[r + 1, c] == 0
-                or labels[r, c - 1] == 0
-                or labels[r, c + 1] == 0
-            )
-            if not edge:
-                continue
-            d = distance[r, c]
-            g = group_of[lab]
-            out[0, 0] += d
-            out[0, 1] += 1.0
-            out[1 + g, 0] += d
-            out[1 + g, 1] += 1.0
-            rows[n] = r
-            cols[n] = c
-            n += 1
+            if is_contour(labels, r, c):
+                pts[n, 0] = c
+                pts[n, 1] = r
+                grp[n] = group_of[labels[r, c]]
+                n += 1
+    # the same points group by group, each group in row-major order (a stable counting sort)
+    start = np.zeros(n_groups + 1, dtype=np.int64)
+    for k in range(n):
+        start[grp[k] + 1] += 1
+    for g in range(n_groups):
+        start[g + 1] += start[g]
+    fill = start[:-1].copy()
+    by_group = np.empty((max(n, 1), 2), dtype=np.int64)
+    for k in range(n):
+        g = grp[k]
+        by_group[fill[g], 0] = pts[k, 0]
+        by_group[fill[g], 1] = pts[k, 1]
+        fill[g] += 1
+    # the distance is truncated already: no truncation (tau = inf) and no early exit here
+    out[0, 0] = chamfer_sum(distance, pts, 0, n, 1, 0, 0, np.inf, np.inf)
+    out[0, 1] = n
+    for g in range(n_groups):
+        out[1 + g, 0] = chamfer_sum(distance, by_group, start[g], start[g + 1], 1, 0, 0, np.inf, np.inf)
+        out[1 + g, 1] = start[g + 1] - start[g]
     if n == 0 or points.shape[0] == 0:
         return out, np.nan
     cap2 = cap * cap
@@ -204,13 +199,75 @@ def _contour_sums(
         pr, pc = points[k, 0], points[k, 1]
         best = cap2
         for e in range(n):
-            dr = rows[e] - pr
-            dc = cols[e] - pc
+            dr = pts[e, 1] - pr
+            dc = pts[e, 0] - pc
             d2 = float(dr * dr + dc * dc)
             if d2 < best:
                 best = d2
         total += np.sqrt(best)
     return out, total / points.shape[0]
+
+
+def contour_sums(
+    labels: NDArray[np.uint8],
+    distance: NDArray[np.float32],
+    group_of: NDArray[np.int64],
+    points: NDArray[np.int64],
+    cap: float,
+) -> tuple[FloatArray, float]:
+    """Chamfer sums of a rendered model against one observation.
+
+    The model's contour pixels (:func:`services.render.contour.is_contour`) look up ``distance``
+    (:func:`services.render.contour.chamfer_sum`, untruncated: the distance is truncated already).
+
+    Parameters
+    ----------
+    labels : (H, W) uint8 array
+        Part label of each pixel (0: background).
+    distance : (H, W) float32 array, pixels
+        Truncated distance to the nearest image edge.
+    group_of : (L,) int array
+        Part group (``>= 0``) of each label; ``L`` exceeds every label.
+    points : (M, 2) int array
+        ``(row, col)`` of the image contour, for the image-to-model direction.
+    cap : float, pixels
+
+    Returns
+    -------
+    sums : (1 + G, 2) float array
+        The sum of ``distance`` over the contour pixels and their count, in row 0 for all, in row
+        ``1 + g`` for group ``g``.
+    back : float
+        The mean over ``points`` of the distance to the nearest contour pixel, truncated at ``cap``
+        (NaN without points or contour).
+
+    Raises
+    ------
+    ValueError
+        When the shapes or dtypes differ from the above or ``group_of`` misses a label.
+    """
+    lab = np.asarray(labels)
+    dist = np.asarray(distance)
+    if lab.dtype != np.uint8 or lab.ndim != 2 or dist.shape != lab.shape:
+        raise ValueError(
+            "labels must be an (H, W) uint8 image and distance of its shape, "
+            f"got {lab.dtype} {lab.shape} and {dist.shape}"
+        )
+    g = np.asarray(group_of)
+    if g.dtype.kind not in "iu" or g.ndim != 1 or g.size == 0 or g.min() < 0:
+        raise ValueError(f"group_of must be a 1-D array of groups >= 0, got {g.dtype} with shape {g.shape}")
+    if lab.size and int(lab.max()) >= len(g):
+        raise ValueError(f"group_of has {len(g)} entries, the labels go up to {int(lab.max())}")
+    p = np.asarray(points)
+    if p.dtype.kind not in "iu" or p.ndim != 2 or p.shape[1] != 2:
+        raise ValueError(f"points must be an (M, 2) integer array, got {p.dtype} with shape {p.shape}")
+    return _contour_sums(
+        np.ascontiguousarray(lab),
+        np.ascontiguousarray(dist, dtype=np.float32),
+        np.ascontiguousarray(g, dtype=np.int64),
+        np.ascontiguousarray(p, dtype=np.int64),
+        float(cap),
+    )
 
 
 def contour_sums_reference(
@@ -220,8 +277,8 @@ def contour_sums_reference(
     points: NDArray[np.int64],
     cap: float,
 ) -> tuple[FloatArray, float]:
-    """:func:`_contour_sums` with numpy and OpenCV's distance transform (for tests)."""
-    edges = silhouette_edges(labels > 0)
+    """:func:`contour_sums` with numpy and OpenCV's distance transform (for tests)."""
+    edges = contour_mask_reference(labels)
     n_groups = int(group_of.max()) + 1
     out = np.zeros((1 + n_groups, 2))
     out[0] = distance[edges].astype(np.float64).sum(), edges.sum()
@@ -283,6 +340,9 @@ class Measurer:
         for g, parts in enumerate(PART_GROUPS.values()):
             for p in parts:
                 group_of[PART_NAMES.index(p) + 1] = g
+        # the compiled sums index group_of by label unchecked: every face label must have a group
+        if int(self._face_label.max()) >= len(group_of):
+            raise ValueError("every part label of the mesh needs a part group")
         self._group_of = group_of
 
     def measure(

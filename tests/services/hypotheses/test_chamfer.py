@@ -107,3 +107,47 @@ def test_bounded_leader_clustering_agrees_with_its_reference_and_with_plain_clus
         i = got[j]
         if i != j:
             assert D[i, j] <= tau and D[i, j] + radius[j] <= 1.2 * tau + 1e-9 and r[i] >= D[i, j] + radius[j] - 1e-9
+
+
+def test_the_public_kernels_refuse_indices_they_would_read_out_of_bounds(rng):
+    from services.hypotheses.chamfer import row_q, symmetric_q
+
+    ptr, pts = _templates(rng, 5)
+    dt = np.zeros((20, 20), np.float32)
+    one = np.zeros(1, np.int64)
+    with pytest.raises(ValueError, match=r"tpl must name templates 0\.\.4, got values 5\.\.5"):
+        score_pairs(dt, ptr, pts, np.array([5]), one, one, 8.0)
+    bad = ptr.copy()
+    bad[3] = len(pts) + 10
+    with pytest.raises(ValueError, match="non-decreasing offsets into the"):
+        score_pairs(dt, bad, pts, np.array([2]), one, one, 8.0)
+    with pytest.raises(ValueError, match="tpl must be a 1-D integer array"):
+        score_pairs(dt, ptr, pts, np.array([0.0]), one, one, 8.0)
+    with pytest.raises(ValueError, match="tpl, xs and ys must have the same length"):
+        score_pairs(dt, ptr, pts, np.array([0, 1]), one, one, 8.0)
+    with pytest.raises(ValueError, match=r"pts \(template points\) must be an \(M, 2\) integer array"):
+        score_pairs(dt, ptr, pts[:, :1], np.array([0]), one, one, 8.0)
+    with pytest.raises(ValueError, match="dt must be a 2-D numeric image"):
+        score_pairs(dt[0], ptr, pts, np.array([0]), one, one, 8.0)
+    with pytest.raises(ValueError, match=r"tpl must name templates 0\.\.4"):
+        best_in_window(dt, ptr, pts, np.array([-1]), (0, 1, 0, 1), 8.0)
+    with pytest.raises(ValueError, match=r"ids must name templates 0\.\.4"):
+        quantised_dts(ptr, pts, np.array([7]), 10, 10, 21, 21, 8.0)
+    dts = quantised_dts(ptr, pts, np.arange(5), 10, 10, 21, 21, 8.0)
+    with pytest.raises(ValueError, match="dts holds 5 distance images, 6 are needed"):
+        pairwise_q(dts, ptr, pts, np.array([0, 1, 2, 3, 4, 0]), 10, 10)
+    with pytest.raises(ValueError, match="dts must be"):
+        pairwise_q(dts.astype(np.float32), ptr, pts, np.arange(5), 10, 10)
+    with pytest.raises(ValueError, match="a must index ids"):
+        row_q(dts, ptr, pts, np.arange(5), 5, 10, 10)
+    with pytest.raises(ValueError, match="di and dj must index the 5 distance images"):
+        symmetric_q(dts, ptr, pts, 0, 1, 0, 9, 10, 10)
+    knn = np.zeros((5, 2), np.int64)
+    with pytest.raises(ValueError, match=r"order must be a permutation of 0\.\.4"):
+        leader_clusters_bounded(np.array([0, 0, 1, 2, 3]), knn, dts, ptr, pts, 10, 10, 1.0, np.zeros(5), 2.0)
+    with pytest.raises(ValueError, match=r"knn must be \(5, k\) with values in -1\.\.4"):
+        leader_clusters_bounded(np.arange(5), knn + 5, dts, ptr, pts, 10, 10, 1.0, np.zeros(5), 2.0)
+    with pytest.raises(ValueError, match=r"radius must be \(5,\)"):
+        leader_clusters_bounded(np.arange(5), knn, dts, ptr, pts, 10, 10, 1.0, np.zeros(4), 2.0)
+    with pytest.raises(ValueError, match="dts holds 4 distance images, 5 are needed"):
+        leader_clusters_bounded(np.arange(5), knn, dts[:4], ptr, pts, 10, 10, 1.0, np.zeros(5), 2.0)

@@ -37,6 +37,10 @@ def test_culling_and_compiled_fill_agree_with_the_plain_reference(poses):
         assert np.array_equal(fill_triangles(uv[k], r.mesh.faces, view.width, view.height), full)
         assert np.array_equal(fill_triangles(uv[k], r.mesh.faces, view.width, view.height, cull=True), full)
         assert full.sum() > 100
+    with pytest.raises(ValueError, match="faces must index the"):
+        fill_triangles(uv[0][:10], r.mesh.faces, view.width, view.height)
+    with pytest.raises(ValueError, match=r"faces must be an \(F, 3\) integer array"):
+        fill_triangles(uv[0], r.mesh.faces.astype(float), view.width, view.height)
 
 
 def test_coarse_exemplar_mesh_stays_close_to_the_default_renderer(poses):

@@ -125,3 +125,58 @@ def test_compiled_traversal_equals_the_numpy_reference(tiny_library, samples, po
             assert np.array_equal(a.exemplars, b.exemplars) and np.allclose(a.scores, b.scores)
             assert np.array_equal(a.x, b.x) and np.array_equal(a.y, b.y)
             assert (a.evaluations, a.nodes_visited) == (b.evaluations, b.nodes_visited)
+
+
+def test_match_tree_refuses_arrays_that_are_no_tree_over_the_templates(tiny_library):
+    eset = tiny_library.sets[0]
+    p = tiny_library.params
+    dt = np.zeros((120, 100), np.float32)
+    lp, children = np.asarray(eset.level_ptr), np.array(eset.children)
+
+    def run(**change):
+        arrays = dict(
+            level_ptr=lp,
+            node_tpl=eset.node_tpl,
+            child_ptr=eset.child_ptr,
+            children=children,
+            tpl_ptr=eset.tpl_ptr,
+            tpl_pts=eset.tpl_pts,
+            thresholds=eset.thresholds,
+        )
+        arrays.update(change)
+        a = arrays
+        return match_tree(
+            dt,
+            (50, 60),
+            8,
+            a["level_ptr"],
+            a["node_tpl"],
+            a["child_ptr"],
+            a["children"],
+            a["tpl_ptr"],
+            a["tpl_pts"],
+            a["thresholds"],
+            p.level_steps_px,
+            p.tau_px,
+            10,
+        )
+
+    assert len(run().exemplars) <= 10
+    skipped = children.copy()
+    skipped[0] = lp[3]  # a root's child on the leaf level
+    with pytest.raises(ValueError, match="the children of level 0 must be nodes of level 1"):
+        run(children=skipped)
+    twice = children.copy()
+    twice[1] = twice[0]
+    with pytest.raises(ValueError, match="more than one parent"):
+        run(children=twice)
+    node_tpl = np.array(eset.node_tpl)
+    node_tpl[-1] = eset.n_exemplars
+    with pytest.raises(ValueError, match="node_tpl must name templates"):
+        run(node_tpl=node_tpl)
+    with pytest.raises(ValueError, match="need 4 thresholds and 4 steps"):
+        run(thresholds=eset.thresholds[:3])
+    with pytest.raises(ValueError, match="level_ptr must rise from 0"):
+        run(level_ptr=lp[::-1].copy())
+    with pytest.raises(ValueError, match="child_ptr must hold"):
+        run(child_ptr=np.asarray(eset.child_ptr)[:-1])

@@ -10,7 +10,7 @@ from services.verify import (
     normalised_rgb,
     observe,
 )
-from services.verify.measures import _contour_sums, contour_sums_reference
+from services.verify.measures import _contour_sums, contour_sums, contour_sums_reference
 from tests.services.verify.conftest import ROOT, true_pose
 
 
@@ -29,6 +29,25 @@ def test_compiled_chamfer_sums_match_the_reference():
     assert back_a == pytest.approx(back_b, abs=1e-3)
     empty, back = _contour_sums(np.zeros((5, 5), np.uint8), distance[:5, :5], group_of, points[:0], 3.0)
     assert empty.sum() == 0 and np.isnan(back)
+    checked, back_c = contour_sums(labels, distance, group_of, points, 7.5)
+    assert np.array_equal(checked, a) and back_c == back_a
+
+
+def test_contour_sums_refuse_labels_without_a_group_and_mismatched_images():
+    labels = np.zeros((6, 7), np.uint8)
+    labels[2:4, 2:5] = 3
+    distance = np.ones((6, 7), np.float32)
+    none = np.zeros((0, 2), np.int64)
+    with pytest.raises(ValueError, match="group_of has 3 entries, the labels go up to 3"):
+        contour_sums(labels, distance, np.zeros(3, np.int64), none, 2.0)
+    with pytest.raises(ValueError, match="distance of its shape"):
+        contour_sums(labels, distance[:5], np.zeros(4, np.int64), none, 2.0)
+    with pytest.raises(ValueError, match="group_of must be a 1-D array of groups >= 0"):
+        contour_sums(labels, distance, -np.ones(4, np.int64), none, 2.0)
+    with pytest.raises(ValueError, match=r"points must be an \(M, 2\) integer array"):
+        contour_sums(labels, distance, np.zeros(4, np.int64), np.zeros((2, 3)), 2.0)
+    sums, back = contour_sums(labels, distance, np.zeros(4, np.int64), none, 2.0)
+    assert sums[0].tolist() == [6.0, 6.0] and np.isnan(back)
 
 
 def test_true_pose_is_near_zero_and_perturbed_poses_are_farther(clean):
