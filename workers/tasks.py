@@ -1,7 +1,7 @@
 """Celery tasks: thin wrappers that take ids, call one runner in services.jobs, and enqueue the next step.
 
-The library tasks take the parameters (JSON), an index and paths on shared storage, and write one file each
-(:mod:`services.jobs.library`)."""
+The library tasks take a shard folder on shared storage and an index (the build's parameters are in the folder),
+and write one file each (:mod:`services.jobs.library`)."""
 
 from __future__ import annotations
 
@@ -89,8 +89,8 @@ class LibraryTask(Task):
 
     def on_failure(self, exc: BaseException, task_id: str, args: Any, kwargs: Any, einfo: Any) -> None:
         kind = {LIBRARY_SHARD_TASK: "shard", LIBRARY_GROUP_TASK: "group"}.get(self.name, "merge")
-        index = int(args[2]) if kind != "merge" else 0
-        library.record_failure(str(args[1]), kind, index, f"{type(exc).__name__}: {exc}")
+        index = int(args[1]) if kind != "merge" else 0
+        library.record_failure(str(args[0]), kind, index, f"{type(exc).__name__}: {exc}")
 
 
 # idempotent (each writes one file atomically and skips it when present): late acknowledgement is safe
@@ -98,20 +98,18 @@ _LIBRARY = {"acks_late": True, "base": LibraryTask, "ignore_result": True}
 
 
 @app.task(name=LIBRARY_SHARD_TASK, **_LIBRARY)
-def library_shard(params: dict[str, Any], folder: str, index: int) -> int:
+def library_shard(folder: str, index: int) -> int:
     """Build one shard of an exemplar library into the shard folder (skipped when there)."""
-    return library.run_shard(params, folder, index)
+    return library.run_shard(folder, index)
 
 
 @app.task(name=LIBRARY_GROUP_TASK, **_LIBRARY)
-def library_merge_group(params: dict[str, Any], folder: str, index: int) -> int:
+def library_merge_group(folder: str, index: int) -> int:
     """Merge one group of the tree merge (its inputs are in the shard folder; skipped when done)."""
-    return library.run_merge_group(params, folder, index)
+    return library.run_merge_group(folder, index)
 
 
 @app.task(name=LIBRARY_MERGE_TASK, **_LIBRARY)
-def library_merge(
-    params: dict[str, Any], folder: str, out: str, request: str, build: dict[str, Any], keep_shards: bool
-) -> str:
+def library_merge(folder: str, out: str, request: str, build: dict[str, Any], keep_shards: bool) -> str:
     """The final merge of a library build, once every shard and group is there: writes the library."""
-    return library.run_merge(params, folder, out, request, build, keep_shards)
+    return library.run_merge(folder, out, request, build, keep_shards)

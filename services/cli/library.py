@@ -104,7 +104,7 @@ def _params(args: argparse.Namespace) -> Any:
 
 
 def _build(args: argparse.Namespace) -> int:
-    from services.hypotheses.build import build_library
+    from services.hypotheses.pool import build_library
 
     if args.workers is not None and args.workers < 1:
         raise CliError(f"--workers must be at least 1, got {args.workers}")
@@ -185,14 +185,8 @@ def _print_sets(lib: Any) -> None:
 
 
 def _one_shard(params: Any, args: argparse.Namespace) -> int:
-    from services.hypotheses.build import (
-        make_grid,
-        node_path,
-        prepare_folder,
-        shard_dir,
-        shard_name,
-        write_shard,
-    )
+    from services.hypotheses.build import make_grid, shard_name
+    from services.hypotheses.shards import node_path, prepare_folder, shard_dir, write_shard
 
     grid = make_grid(params)
     folder = shard_dir(args.out, params)
@@ -204,7 +198,7 @@ def _one_shard(params: Any, args: argparse.Namespace) -> int:
         raise CliError(f"--shard must be in 0..{len(plan.shards) - 1} for these parameters, got {args.shard}")
     path = node_path(folder, shard_name(args.shard))
     t0 = time.perf_counter()
-    built = write_shard(params, folder, args.shard, grid=grid)
+    built = write_shard(folder, args.shard, grid=grid)
     what = "built" if built else "already there"
     print(f"shard {args.shard} of {len(plan.shards)} {what} in {time.perf_counter() - t0:.1f} s -> {path}")
     return 0
@@ -292,7 +286,8 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
 
 
 def _info(args: argparse.Namespace) -> int:
-    from services.hypotheses.library import load_library, read_header
+    from services.hypotheses.library import load_library
+    from services.io.library import read_header
 
     header = read_header(args.path)
     if args.verify:

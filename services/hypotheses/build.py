@@ -1,11 +1,11 @@
-"""Building an exemplar library: independent shards, a tree of merges, one final merge.
+"""Building an exemplar library (the algorithm): independent shards, a tree of merges, one final merge.
 
 1. :func:`plan_shards` cuts the pose ids of each elevation set into ranges of
    ``params.shard_poses``. The cut depends only on the parameters, never on the number of workers,
    so any way of running the shards gives the same library.
 2. :func:`build_shard` renders its poses' silhouettes, merges identical ones, and clusters the rest
    by chamfer similarity (leader clustering, :mod:`services.hypotheses.cluster`). It returns
-   plain arrays (:func:`shard_to_bytes` / :func:`shard_from_bytes` for storage or a task queue).
+   plain arrays (:data:`SHARD_KEYS`).
 3. :func:`plan_build` adds the tree merge: while an elevation set has more than
    ``params.merge_fanout`` shards (or merged groups), they are cut, in order, into that many
    groups at most and each group is clustered once more by :func:`merge_group`, which returns a
@@ -16,11 +16,10 @@
    more, builds the template tree and trains the thresholds (:mod:`services.hypotheses.training`).
    :func:`merge_shards` runs steps 3 and 4 in this process.
 
-:func:`build_library` runs it all locally: shards, then the merge groups level by level, in a
-process pool, each written atomically to ``<out>.shards/<params hash>/`` and skipped when already
-there (so an interrupted build resumes), progress bars, then the final merge and an atomic write of
-the library folder. :func:`write_shard`, :func:`write_merge` and :func:`write_library` are the
-same steps for a task queue (``services.jobs.library`` runs them as Celery tasks).
+Everything here takes and returns arrays; nothing touches the disk. :func:`build_in_memory` runs it
+all in this process. The same steps on a shard folder, one unit of work per call, are
+:mod:`services.hypotheses.shards` (shared by the local process pool,
+:func:`services.hypotheses.pool.build_library`, and the Celery tasks of :mod:`services.jobs.library`).
 
 An exemplar's members were within ``exemplar_tau_px`` of their shard leader, which is within
 ``exemplar_tau_px`` of the final leader; the chamfer distance is no metric, so this bounds the
@@ -36,22 +35,13 @@ exemplar, within the same bound of hops.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import hashlib
-import io
 import json
 import math
-import multiprocessing
-import os
-import platform
-import shutil
 import time
-import zipfile
 from collections.abc import Callable, Iterable
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -60,24 +50,15 @@ from numpy.typing import NDArray
 from services.hypotheses.chamfer import leader_clusters_bounded, quantised_dts
 from services.hypotheses.cluster import block_descriptors, nearest_neighbours, pca, project
 from services.hypotheses.grid import PoseGrid, body_configurations
-from services.hypotheses.library import (
-    FORMAT,
-    FORMAT_VERSION,
-    Library,
-    LibraryParams,
-    assemble,
-    content_hash,
-    library_arrays,
-    save_library,
-)
+from services.hypotheses.library import Library, LibraryParams, assemble, state_table
 from services.hypotheses.raster import SilhouetteRenderer, contour_points
 from services.hypotheses.tree import auto_branching, build_tree
-from services.io.files import FormatError, atomic_write_bytes, read_json, write_json
-from services.threads import THREAD_VARIABLES
+from services.io.library import FORMAT, FORMAT_VERSION, make_header, pack_arrays
 
 IntArray = NDArray[np.int64]
 
 SHARD_KEYS = ("ex_pose", "member_ptr", "members", "tpl_ptr", "tpl_pts", "ex_radius")
+"""The arrays of a shard or merged group (:func:`build_shard`, :func:`merge_group`)."""
 
 CHAIN_TAUS = 2.0
 """No member is more than this many ``exemplar_tau_px`` of hops from its exemplar (shard, then merges)."""
@@ -239,23 +220,6 @@ def build_shard(params: LibraryParams, grid: PoseGrid, spec: ShardSpec) -> dict[
         "tpl_pts": np.ascontiguousarray(tpl_pts, dtype=np.int16),
         "ex_radius": radius[leaders].astype(np.float64),
     }
-
-
-def shard_to_bytes(shard: dict[str, NDArray[Any]]) -> bytes:
-    """A shard as ``.npz`` bytes."""
-    buf = io.BytesIO()
-    named: dict[str, Any] = {k: shard[k] for k in SHARD_KEYS}
-    np.savez(buf, **named)
-    return buf.getvalue()
-
-
-def shard_from_bytes(data: bytes) -> dict[str, NDArray[Any]]:
-    """Read :func:`shard_to_bytes`; raises ``ValueError`` when incomplete."""
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        missing = [k for k in SHARD_KEYS if k not in z]
-        if missing:
-            raise ValueError(f"shard lacks {', '.join(missing)}")
-        return {k: np.array(z[k]) for k in SHARD_KEYS}
 
 
 def merge_work(params: LibraryParams, shard: dict[str, NDArray[Any]], elevation_index: int = 0) -> float:
@@ -501,7 +465,7 @@ def merge_shards(
     Returns
     -------
     header, arrays
-        Ready for :func:`services.hypotheses.library.save_library`.
+        Ready for :func:`services.io.library.save_library`.
     """
     plan = plan_build(params, grid.n_poses)
     if len(shards) != len(plan.shards):
@@ -528,7 +492,7 @@ def merge_final(
     Returns
     -------
     header, arrays
-        Ready for :func:`services.hypotheses.library.save_library`.
+        Ready for :func:`services.io.library.save_library`.
     """
     from services.hypotheses import training
 
@@ -549,7 +513,7 @@ def merge_final(
         "elevation_sets": [dict(s, thresholds_px=[math.inf] * 4) for s in set_stats],
         "arrays": {},
     }
-    lib = assemble(provisional, library_arrays(grid.configs, set_arrays, params))
+    lib = assemble(provisional, pack_arrays(grid.configs, state_table(params), set_arrays))
     if progress:
         progress("training thresholds")
     index = training.pose_index(grid)
@@ -573,23 +537,14 @@ def merge_final(
             lib_e = dataclasses.replace(lib, sets=tuple(trained if k == e else s for k, s in enumerate(lib.sets)))
             val = training.make_samples(lib_e, trained, index, params.n_validate, params.seed + 1_000_003, spacing)
             set_stats[e]["validation"] = training.validate(lib_e, trained, val, n_best=300, index=index)
-    arrays = library_arrays(grid.configs, set_arrays, params)
+    arrays = pack_arrays(grid.configs, state_table(params), set_arrays)
     counts = {
         "poses": grid.n_poses,
         "body_configurations": grid.n_configs,
         "headings": grid.n_phi,
         "exemplars": int(sum(s["n_exemplars"] for s in set_stats)),
     }
-    header = {
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "params": params.to_dict(),
-        "content_hash": content_hash(params.to_dict(), arrays),
-        "counts": counts,
-        "elevation_sets": set_stats,
-        "arrays": {k: {"dtype": np.ascontiguousarray(a).dtype.str, "shape": list(a.shape)} for k, a in arrays.items()},
-    }
-    return header, arrays
+    return make_header(params.to_dict(), arrays, counts, set_stats), arrays
 
 
 def _parents(eset: Any) -> IntArray:
@@ -597,331 +552,6 @@ def _parents(eset: Any) -> IntArray:
     for n in range(eset.node_tpl.shape[0]):
         out[eset.children[eset.child_ptr[n] : eset.child_ptr[n + 1]]] = n
     return out
-
-
-# -- the steps on storage: shared by the local pool and the task queue ---------------------------------
-BUILD_DOC = "build.json"
-"""In the shard folder: the parameters and pose count of its build (every step checks them)."""
-
-_NODE_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError, EOFError, zipfile.BadZipFile)
-
-
-def shard_dir(out: str | os.PathLike[str], params: LibraryParams) -> Path:
-    """Where a build of ``params`` into ``out`` keeps its shards and merged groups.
-
-    For a build on several machines this must be storage that every worker reaches under the same
-    path (a shared filesystem), as must ``out``.
-    """
-    o = Path(out)
-    return o.with_name(o.name + ".shards") / params_hash(params)
-
-
-def node_path(folder: str | os.PathLike[str], name: str) -> Path:
-    """The file of a shard or merged group (``shard_name`` / ``MergeSpec.name``) in the shard folder."""
-    return Path(folder) / f"{name}.npz"
-
-
-def node_ok(path: str | os.PathLike[str]) -> bool:
-    """True when a complete node file is at ``path`` (a readable ``.npz`` holding every shard array).
-
-    Files are written atomically, so anything else (absent, truncated, foreign) is built again.
-    """
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            return isinstance(z, np.lib.npyio.NpzFile) and all(k in z.files for k in SHARD_KEYS)
-    except _NODE_ERRORS:
-        return False
-
-
-def _load_node(folder: str | os.PathLike[str], name: str) -> dict[str, NDArray[Any]]:
-    path = node_path(folder, name)
-    try:
-        return shard_from_bytes(path.read_bytes())
-    except _NODE_ERRORS:
-        raise RuntimeError(f"{path} is missing or unreadable: its unit of work has not run") from None
-
-
-def prepare_folder(params: LibraryParams, folder: str | os.PathLike[str], n_poses: int) -> BuildPlan:
-    """Create the shard folder with its ``build.json`` (or check the one there) and return the plan."""
-    f = Path(folder)
-    doc = {"params": params.to_dict(), "n_poses": int(n_poses)}
-    path = f / BUILD_DOC
-    if path.exists():
-        if read_json(path) != doc:
-            raise ValueError(f"{f} holds the shards of another build (its {BUILD_DOC} differs); remove it")
-    else:
-        f.mkdir(parents=True, exist_ok=True)
-        write_json(path, doc)
-    return plan_build(params, n_poses)
-
-
-def folder_plan(params: LibraryParams, folder: str | os.PathLike[str]) -> BuildPlan:
-    """The plan of the build whose shard folder this is (:func:`prepare_folder` wrote it)."""
-    path = Path(folder) / BUILD_DOC
-    try:
-        doc = read_json(path)
-    except FormatError as exc:
-        raise ValueError(f"{folder} is no prepared shard folder: {exc}") from None
-    if doc.get("params") != params.to_dict():
-        raise ValueError(f"{folder} holds the shards of another build than these parameters")
-    return plan_build(params, int(doc["n_poses"]))
-
-
-def write_shard(
-    params: LibraryParams, folder: str | os.PathLike[str], index: int, grid: PoseGrid | None = None
-) -> bool:
-    """Build shard ``index`` into the shard folder unless it is there already.
-
-    Idempotent (a repeated call changes nothing), so a task queue may deliver it twice.
-
-    Returns
-    -------
-    bool
-        True when this call built it.
-    """
-    path = node_path(folder, shard_name(index))
-    if node_ok(path):
-        return False
-    g = grid if grid is not None else make_grid(params)
-    specs = plan_shards(params, g.n_poses)
-    if not 0 <= index < len(specs):
-        raise ValueError(f"shard index must be in 0..{len(specs) - 1} for these parameters, got {index}")
-    atomic_write_bytes(path, shard_to_bytes(build_shard(params, g, specs[index])))
-    return True
-
-
-def write_merge(params: LibraryParams, folder: str | os.PathLike[str], index: int) -> bool:
-    """Merge group ``index`` of the plan (its inputs must be in the folder) unless it is there already.
-
-    Idempotent, like :func:`write_shard`. Returns True when this call merged it.
-    """
-    plan = folder_plan(params, folder)
-    if not 0 <= index < len(plan.merges):
-        raise ValueError(f"merge index must be in 0..{len(plan.merges) - 1} for these parameters, got {index}")
-    spec = plan.merges[index]
-    path = node_path(folder, spec.name)
-    if node_ok(path):
-        return False
-    inputs = [_load_node(folder, n) for n in spec.inputs]
-    atomic_write_bytes(path, shard_to_bytes(merge_group(params, spec, inputs)))
-    return True
-
-
-def write_library(
-    params: LibraryParams,
-    folder: str | os.PathLike[str],
-    out: str | os.PathLike[str],
-    build: dict[str, Any] | None = None,
-    keep_shards: bool = False,
-    grid: PoseGrid | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> dict[str, Any]:
-    """The final merge from the top-level nodes in the folder; writes the library to ``out`` atomically
-    and then (unless ``keep_shards``) removes the shard folder.
-
-    Parameters
-    ----------
-    build : dict, optional
-        Goes into the header's ``build`` section (with this step's seconds, ``seconds_merge``; a
-        ``seconds_before_merge`` entry becomes ``seconds_total`` with them).
-
-    Returns
-    -------
-    dict
-        The library's header.
-    """
-    g = grid if grid is not None else make_grid(params)
-    plan = plan_build(params, g.n_poses)
-    tops = [[_load_node(folder, n) for n in f] for f in plan.finals]
-    t0 = time.perf_counter()
-    header, arrays = merge_final(params, g, tops, progress=progress)
-    b = dict(build or {})
-    seconds = time.perf_counter() - t0
-    b["seconds_merge"] = round(seconds, 2)
-    # the wall time of the whole build, when the caller says how long it took up to here
-    before = b.pop("seconds_before_merge", None)
-    if before is not None:
-        b["seconds_total"] = round(float(before) + seconds, 2)
-    header["build"] = b
-    save_library(out, header, arrays)
-    if not keep_shards:
-        f = Path(folder)
-        shutil.rmtree(f, ignore_errors=True)
-        with contextlib.suppress(OSError):
-            f.parent.rmdir()
-    return header
-
-
-# -- local builds -----------------------------------------------------------------------------------------
-_WORKER_GRID: PoseGrid | None = None
-
-
-def _init_worker(states: tuple[NDArray[np.float64], ...], configs: NDArray[np.uint8]) -> None:
-    global _WORKER_GRID
-    import cv2
-
-    cv2.setNumThreads(1)
-    _WORKER_GRID = PoseGrid(states=states, configs=configs)
-
-
-def _run_shard(params_dict: dict[str, Any], folder: str, index: int) -> int:
-    if _WORKER_GRID is None:
-        raise RuntimeError("worker not initialised")
-    write_shard(LibraryParams.from_dict(params_dict), folder, index, grid=_WORKER_GRID)
-    return index
-
-
-def _run_merge(params_dict: dict[str, Any], folder: str, index: int) -> int:
-    write_merge(LibraryParams.from_dict(params_dict), folder, index)
-    return index
-
-
-@contextlib.contextmanager
-def _single_threaded_children() -> Any:
-    """Spawned workers start with one BLAS / OpenMP thread each (the pool is the parallelism)."""
-    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
-    os.environ.update({k: "1" for k in THREAD_VARIABLES})
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def _run_units(
-    pool: ProcessPoolExecutor | None,
-    fn: Callable[[dict[str, Any], str, int], int],
-    params: LibraryParams,
-    folder: Path,
-    indices: list[int],
-    bar: Any,
-    on_done: Callable[[int], None] | None = None,
-) -> None:
-    """Run independent units (one level of the build) in the pool, or here without one."""
-    if pool is None:
-        for i in indices:
-            fn(params.to_dict(), str(folder), i)
-            bar.update(1)
-            if on_done:
-                on_done(i)
-        return
-    pending: set[Future[int]] = {pool.submit(fn, params.to_dict(), str(folder), i) for i in indices}
-    try:
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in done:
-                idx = f.result()
-                bar.update(1)
-                if on_done:
-                    on_done(idx)
-    except BaseException:
-        for f in pending:
-            f.cancel()
-        raise
-
-
-def build_library(
-    params: LibraryParams,
-    out: str | os.PathLike[str],
-    workers: int | None = None,
-    progress: bool = True,
-    keep_shards: bool = False,
-    on_shard: Callable[[int], None] | None = None,
-) -> Library:
-    """Build a library into the folder ``out`` (atomically), resuming from shards and merged groups on disk.
-
-    Parameters
-    ----------
-    params : LibraryParams
-    out : path of the library folder
-    workers : int, optional
-        Processes for the shards and merge groups (default: all cores); 1 builds in this process.
-    progress : bool
-        Show tqdm progress bars on stderr.
-    keep_shards : bool
-        Keep the shard folder after a successful build.
-    on_shard : callable, optional
-        Called with each shard's index once it is on disk (in this process).
-    """
-    from tqdm import tqdm
-
-    from services.hypotheses.library import load_library
-
-    t0 = time.perf_counter()
-    grid = make_grid(params)
-    t_grid = time.perf_counter() - t0
-    folder = shard_dir(out, params)
-    plan = prepare_folder(params, folder, grid.n_poses)
-    todo = [s.index for s in plan.shards if not node_ok(node_path(folder, shard_name(s.index)))]
-    merges_todo = sum(not node_ok(node_path(folder, m.name)) for m in plan.merges)
-    n_workers = max(1, workers if workers is not None else (os.cpu_count() or 1))
-    shard_bar = tqdm(
-        total=len(plan.shards),
-        initial=len(plan.shards) - len(todo),
-        desc="library shards",
-        unit="shard",
-        disable=not progress,
-    )
-    t1 = time.perf_counter()
-    t_shards = 0.0
-    with contextlib.ExitStack() as stack:
-        pool: ProcessPoolExecutor | None = None
-        if n_workers == 1 or len(todo) + merges_todo <= 1:
-            _init_worker(grid.states, grid.configs)
-        else:
-            stack.enter_context(_single_threaded_children())
-            pool = stack.enter_context(
-                ProcessPoolExecutor(
-                    max_workers=n_workers,
-                    mp_context=multiprocessing.get_context("spawn"),
-                    initializer=_init_worker,
-                    initargs=(grid.states, grid.configs),
-                )
-            )
-        with shard_bar:
-            _run_units(pool, _run_shard, params, folder, todo, shard_bar, on_shard)
-        t_shards = time.perf_counter() - t1
-        if plan.merges:
-            merge_bar = tqdm(
-                total=len(plan.merges),
-                initial=len(plan.merges) - merges_todo,
-                desc="library merge groups",
-                unit="group",
-                disable=not progress,
-            )
-            with merge_bar:
-                for level in plan.levels:
-                    mine = [m.index for m in level if not node_ok(node_path(folder, m.name))]
-                    _run_units(pool, _run_merge, params, folder, mine, merge_bar)
-    t_groups = time.perf_counter() - t1 - t_shards
-    build = {
-        "seconds_enumerate": round(t_grid, 2),
-        "seconds_shards": round(t_shards, 2),
-        "shards_built": len(todo),
-        "shards_total": len(plan.shards),
-        "seconds_merge_groups": round(t_groups, 2),
-        "merge_groups_built": merges_todo,
-        "merge_groups_total": len(plan.merges),
-        "workers": n_workers,
-        "cpu_count": os.cpu_count(),
-        "machine": platform.machine(),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-    }
-    build["seconds_before_merge"] = time.perf_counter() - t0
-    write_library(
-        params,
-        folder,
-        out,
-        build=build,
-        keep_shards=keep_shards,
-        grid=grid,
-        progress=(lambda m: tqdm.write(m)) if progress else None,
-    )
-    return load_library(out)
 
 
 def build_in_memory(params: LibraryParams, specs: Iterable[ShardSpec] | None = None) -> Library:

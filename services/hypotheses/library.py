@@ -1,46 +1,13 @@
-"""The exemplar library: parameters, presets, the in-memory form and the file format.
+"""The exemplar library: parameters, presets and the in-memory form.
 
-File format (version 1)
------------------------
-A library is one folder (conventionally named ``*.ptlib``) holding ``header.json`` and one ``.npy``
-file per array, so that every array can be memory-mapped with ``np.load(path, mmap_mode="r")``::
-
-    header.json          {"format": "posetrellis-exemplar-library", "format_version": 1,
-                          "params": {...}, "content_hash": "<sha256>", "counts": {...},
-                          "elevation_sets": [{"elevation_deg", "thresholds_px", "training", ...}],
-                          "arrays": {"<name>": {"dtype", "shape"}}, "build": {...}}
-    grid_configs.npy     (n_configs, 12) uint8: state indices of angles 1..12 per body configuration
-    state_values.npy     (13, max_states) float64, radians, NaN padded: the angle states
-    e<k>_tpl_ptr.npy     (N + 1,) int64   exemplar k's template is e<k>_tpl_pts[ptr[k]:ptr[k + 1]]
-    e<k>_tpl_pts.npy     (M, 2) int16     silhouette contour points (dx, dy), pixels, relative to the
-                                          exemplar's reference point (the torso centre)
-    e<k>_ex_ref.npy      (N, 2) int16     the reference point within the exemplar's bounding box
-    e<k>_ex_pose.npy     (N,) int64       the pose id whose silhouette the exemplar is
-    e<k>_member_ptr.npy  (N + 1,) int64   exemplar k groups poses e<k>_members[ptr[k]:ptr[k + 1]]
-    e<k>_members.npy     (P,) int64       pose ids (every pose exactly once per elevation set)
-    e<k>_pose_exemplar.npy (P,) int32     the exemplar of each pose
-    e<k>_level_ptr.npy   (5,) int64       tree nodes of level l are level_ptr[l]:level_ptr[l + 1]
-    e<k>_node_tpl.npy    (n_nodes,) int64 the exemplar whose template a node matches with
-    e<k>_child_ptr.npy   (n_nodes + 1,) int64, e<k>_children.npy: children (node ids) of each node
-
-A pose id ``p`` is heading state ``p // n_configs`` and body configuration ``p % n_configs``
-(:class:`services.hypotheses.grid.PoseGrid`). Leaves (level 3) are the exemplars in order.
-
-``content_hash`` is the SHA-256 of the parameters and every array (name, dtype, shape, bytes); it
-identifies the library (its first 16 hex digits are the library id) and does not cover the
-``build`` section (timings, machine). A library is written to a temporary folder and renamed, so a
-reader never sees a half-written one.
+A library on disk is a ``.ptlib`` folder (the format: :mod:`services.io.library`);
+:func:`load_library` reads one into a :class:`Library`, once per process.
 """
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
-import json
 import math
 import os
-import shutil
-import tempfile
 import threading
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
@@ -52,10 +19,8 @@ from numpy.typing import NDArray
 from services.body.model import DEFAULT_LIMITS, N_DOF, POSE_NAMES
 from services.hypotheses.grid import PoseGrid, StateSpec, angle_states
 from services.hypotheses.raster import ExemplarView
-from services.io.files import FormatError, read_json, write_json
+from services.io.library import read_arrays, read_header, set_arrays
 
-FORMAT = "posetrellis-exemplar-library"
-FORMAT_VERSION = 1
 LEVELS = 4
 
 IntArray = NDArray[np.int64]
@@ -368,21 +333,6 @@ class ElevationSet:
         return out
 
 
-ARRAY_FIELDS = (
-    "tpl_ptr",
-    "tpl_pts",
-    "ex_ref",
-    "ex_pose",
-    "member_ptr",
-    "members",
-    "pose_exemplar",
-    "level_ptr",
-    "node_tpl",
-    "child_ptr",
-    "children",
-)
-
-
 @dataclass(frozen=True, eq=False)
 class Library:
     """A loaded exemplar library (arrays memory-mapped from the folder, or in memory after a build).
@@ -441,65 +391,14 @@ class Library:
         return self.grid.poses(ids)
 
 
-# -- hashing and files ----------------------------------------------------------------------------------
-def content_hash(params: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> str:
-    """SHA-256 over the parameters (canonical JSON) and every array (name, dtype, shape, C-order bytes)."""
-    h = hashlib.sha256()
-    h.update(json.dumps(params, sort_keys=True, separators=(",", ":")).encode())
-    for name in sorted(arrays):
-        a = np.ascontiguousarray(arrays[name])
-        h.update(f"\n{name}:{a.dtype.str}:{list(a.shape)}\n".encode())
-        h.update(a.reshape(-1).view(np.uint8).data)
-    return h.hexdigest()
-
-
+# -- from the file's arrays ----------------------------------------------------------------------------
 def state_table(params: LibraryParams) -> NDArray[np.float64]:
-    """(13, max_states) radians, NaN padded."""
+    """(13, max_states) radians, NaN padded: the file's ``state_values``."""
     st = params.angle_states()
     out = np.full((N_DOF, max(len(s) for s in st)), np.nan)
     for i, s in enumerate(st):
         out[i, : len(s)] = s
     return out
-
-
-def library_arrays(
-    grid_configs: NDArray[np.uint8], sets: list[dict[str, NDArray[Any]]], params: LibraryParams
-) -> dict[str, NDArray[Any]]:
-    """The file's arrays by name from the grid and each elevation set's arrays."""
-    arrays: dict[str, NDArray[Any]] = {"grid_configs": grid_configs, "state_values": state_table(params)}
-    for k, s in enumerate(sets):
-        for name in ARRAY_FIELDS:
-            arrays[f"e{k}_{name}"] = s[name]
-    return arrays
-
-
-def save_library(path: str | os.PathLike[str], header: dict[str, Any], arrays: dict[str, NDArray[Any]]) -> Path:
-    """Write a library folder atomically (temporary folder beside it, then a rename).
-
-    An existing library at ``path`` is replaced only after the new one is complete.
-    """
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent))
-    try:
-        for name, a in arrays.items():
-            with open(tmp / f"{name}.npy", "wb") as fh:
-                np.save(fh, np.ascontiguousarray(a), allow_pickle=False)
-                fh.flush()
-                os.fsync(fh.fileno())
-        write_json(tmp / "header.json", header)
-        old = None
-        if target.exists():
-            old = target.with_name(f".{target.name}.old-{os.getpid()}")
-            os.replace(target, old)
-        os.replace(tmp, target)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            shutil.rmtree(tmp)
-        raise
-    return target
 
 
 def assemble(header: dict[str, Any], arrays: dict[str, NDArray[Any]], path: Path | None = None) -> Library:
@@ -509,7 +408,6 @@ def assemble(header: dict[str, Any], arrays: dict[str, NDArray[Any]], path: Path
     grid = PoseGrid(states=states, configs=arrays["grid_configs"])
     sets = []
     for k, info in enumerate(header["elevation_sets"]):
-        kw = {name: arrays[f"e{k}_{name}"] for name in ARRAY_FIELDS}
         sets.append(
             ElevationSet(
                 index=k,
@@ -517,7 +415,7 @@ def assemble(header: dict[str, Any], arrays: dict[str, NDArray[Any]], path: Path
                 view=params.view(k),
                 thresholds=np.array(info["thresholds_px"], dtype=np.float64),
                 info=info,
-                **kw,
+                **set_arrays(arrays, k),
             )
         )
     return Library(params=params, grid=grid, sets=tuple(sets), header=header, path=path)
@@ -527,28 +425,12 @@ _CACHE: dict[tuple[str, str], Library] = {}
 _CACHE_LOCK = threading.Lock()
 
 
-def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
-    """``header.json`` of a library folder, checked for format and version."""
-    p = Path(path)
-    if not p.is_dir():
-        raise FileNotFoundError(f"{p}: no library folder (build one with `posetrellis library build`)")
-    header = read_json(p / "header.json")
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
-        raise FormatError(f"{p}: not a posetrellis exemplar library (header.json has no format {FORMAT!r})")
-    if header.get("format_version") != FORMAT_VERSION:
-        raise FormatError(
-            f"{p}: library format version {header.get('format_version')!r}, this program reads {FORMAT_VERSION}; "
-            "rebuild it with `posetrellis library build`"
-        )
-    return header
-
-
 def load_library(path: str | os.PathLike[str], verify: bool = False, mmap: bool = True) -> Library:
     """Load a library folder, once per process (later calls return the same object).
 
     Parameters
     ----------
-    path : folder written by :func:`save_library`
+    path : folder written by :func:`services.io.library.save_library`
     verify : bool
         Recompute the content hash and compare (reads every byte).
     mmap : bool
@@ -566,20 +448,7 @@ def load_library(path: str | os.PathLike[str], verify: bool = False, mmap: bool 
     with _CACHE_LOCK:
         if key in _CACHE and not verify:
             return _CACHE[key]
-    arrays: dict[str, NDArray[Any]] = {}
-    for name, meta in header["arrays"].items():
-        f = p / f"{name}.npy"
-        if not f.is_file():
-            raise FormatError(f"{p}: array file {f.name} is missing")
-        a = np.load(f, mmap_mode="r" if mmap else None, allow_pickle=False)
-        if a.dtype.str != meta["dtype"] or list(a.shape) != list(meta["shape"]):
-            raise FormatError(f"{p}: {f.name} has {a.dtype.str} {list(a.shape)}, header says {meta}")
-        arrays[name] = a
-    if verify:
-        got = content_hash(header["params"], arrays)
-        if got != header["content_hash"]:
-            raise FormatError(f"{p}: content hash {got[:16]} does not match the header's {header['content_hash'][:16]}")
-    lib = assemble(header, arrays, p)
+    lib = assemble(header, read_arrays(p, header, mmap=mmap, verify=verify), p)
     with _CACHE_LOCK:
         _CACHE[key] = lib
     return lib

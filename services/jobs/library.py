@@ -1,16 +1,20 @@
 """Exemplar library builds on Celery workers (``posetrellis library build --distributed``).
 
-The units of work are those of :func:`services.hypotheses.build.build_library`, with the same
-functions: the shards (task ``posetrellis.library_shard``), the groups of the tree merge level by
-level (``posetrellis.library_merge_group``), and the final merge that writes the library
-(``posetrellis.library_merge``), all on the queue ``library`` (``posetrellis worker --queues
-library``). Each unit writes its file atomically into the shard folder and does nothing when the
-file is there, so a message delivered twice, a worker killed mid-task (late acknowledgement) or a
-re-run of the whole build redoes nothing that is done: a re-run submits only the missing units.
+The units of work are those of :func:`services.hypotheses.pool.build_library`, with the same
+functions (:mod:`services.hypotheses.shards`): the shards (task ``posetrellis.library_shard``), the
+groups of the tree merge level by level (``posetrellis.library_merge_group``), and the final merge
+that writes the library (``posetrellis.library_merge``), all on the queue ``library``
+(``posetrellis worker --queues library``). Each unit writes its file atomically into the shard
+folder and does nothing when the file is there, so a message delivered twice, a worker killed
+mid-task (late acknowledgement) or a re-run of the whole build redoes nothing that is done: a
+re-run submits only the missing units.
 
-The shard folder (beside the library, ``<out>.shards/<params hash>/``) and the library's own path
-are sent to the workers as absolute paths: they must be on storage that every worker reaches under
-the same path (a shared filesystem).
+The client writes the build's parameters once into the shard folder (``build.json``, atomically,
+:func:`services.hypotheses.shards.prepare_folder`); a task message carries only the folder and a
+unit's index (the final merge: the folder, the library's path and the request), and the task reads
+the parameters there. The shard folder (beside the library, ``<out>.shards/<params hash>/``) and the
+library's own path are sent as absolute paths: they must be on storage that every worker reaches
+under the same path (a shared filesystem).
 
 There is no result backend: :func:`build_distributed` watches the shard folder. A unit that fails
 for good leaves ``failed-<kind>-<index>.txt`` there with the reason, which the waiting client
@@ -32,19 +36,19 @@ from typing import Any
 
 from celery import Celery
 
-from services.hypotheses.build import (
-    count_poses,
+from services.hypotheses.build import count_poses, shard_name
+from services.hypotheses.library import LibraryParams
+from services.hypotheses.shards import (
     node_ok,
     node_path,
     prepare_folder,
     shard_dir,
-    shard_name,
     write_library,
     write_merge,
     write_shard,
 )
-from services.hypotheses.library import LibraryParams, read_header
 from services.io.files import FormatError, atomic_write_bytes
+from services.io.library import read_header
 from services.jobs.queue import (
     LIBRARY_GROUP_TASK,
     LIBRARY_MERGE_TASK,
@@ -57,27 +61,25 @@ from services.settings import Settings
 
 
 # -- what the tasks run (on a worker) --------------------------------------------------------------------
-def run_shard(params_doc: dict[str, Any], folder: str, index: int) -> int:
-    """Build shard ``index`` into ``folder`` unless it is there; returns the index."""
-    write_shard(LibraryParams.from_dict(params_doc), folder, index)
+def run_shard(folder: str, index: int) -> int:
+    """Build shard ``index`` of the build in ``folder`` (its parameters are there) unless it is done."""
+    write_shard(folder, index)
     return index
 
 
-def run_merge_group(params_doc: dict[str, Any], folder: str, index: int) -> int:
+def run_merge_group(folder: str, index: int) -> int:
     """Merge group ``index`` of the tree merge (its inputs must be in ``folder``) unless it is there."""
-    write_merge(LibraryParams.from_dict(params_doc), folder, index)
+    write_merge(folder, index)
     return index
 
 
-def run_merge(
-    params_doc: dict[str, Any], folder: str, out: str, request: str, build: dict[str, Any], keep_shards: bool
-) -> str:
+def run_merge(folder: str, out: str, request: str, build: dict[str, Any], keep_shards: bool) -> str:
     """The final merge: writes the library to ``out`` unless this request already did; returns its content hash."""
     done = _finished(out, request)
     if done is not None:
         return done
     b = dict(build, request=request, merged_by=worker_name())
-    header = write_library(LibraryParams.from_dict(params_doc), folder, out, build=b, keep_shards=keep_shards)
+    header = write_library(folder, out, build=b, keep_shards=keep_shards)
     return str(header["content_hash"])
 
 
@@ -176,7 +178,6 @@ def build_distributed(
     folder = shard_dir(out_path, params)
     plan = prepare_folder(params, folder, count_poses(params)["valid"])
     app = app if app is not None else client(settings)
-    doc = params.to_dict()
     request = uuid.uuid4().hex
     deadline = None if timeout is None else t0 + timeout
     stages: list[tuple[str, list[_Unit]]] = [
@@ -191,14 +192,14 @@ def build_distributed(
         missing = [u for u in units if not node_ok(node_path(folder, u.name))]
         for u in missing:
             failure_path(folder, u.kind, u.index).unlink(missing_ok=True)
-            _send(app, u, doc, folder)
+            _send(app, u, folder)
         submitted[units[0].kind] += len(missing)
         if on_stage is not None:
             on_stage(stage, len(missing), len(units))
         with tqdm(
             total=len(units), initial=len(units) - len(missing), desc=stage, unit="unit", disable=not progress
         ) as bar:
-            _wait_units(app, missing, doc, folder, bar, settings, poll, deadline, resend_after)
+            _wait_units(app, missing, folder, bar, settings, poll, deadline, resend_after)
         seconds[stage] = round(time.monotonic() - t_stage, 2)
     build = {
         "mode": "celery",
@@ -214,7 +215,7 @@ def build_distributed(
         tqdm.write("library final merge (tree, thresholds) on a worker")
     t_final = time.monotonic()
     failure_path(folder, "merge", 0).unlink(missing_ok=True)
-    args = [doc, str(folder), str(out_path), request, build, keep_shards]
+    args = [str(folder), str(out_path), request, build, keep_shards]
     app.send_task(LIBRARY_MERGE_TASK, args=args, queue=LIBRARY_QUEUE)
     content_hash = _wait_final(app, args, out_path, folder, request, settings, poll, deadline, resend_after)
     seconds["final merge"] = round(time.monotonic() - t_final, 2)
@@ -234,9 +235,9 @@ def build_distributed(
     )
 
 
-def _send(app: Celery, unit: _Unit, doc: dict[str, Any], folder: Path) -> None:
+def _send(app: Celery, unit: _Unit, folder: Path) -> None:
     name = LIBRARY_SHARD_TASK if unit.kind == "shard" else LIBRARY_GROUP_TASK
-    app.send_task(name, args=[doc, str(folder), unit.index], queue=LIBRARY_QUEUE)
+    app.send_task(name, args=[str(folder), unit.index], queue=LIBRARY_QUEUE)
 
 
 def _check_failed(folder: Path, units: list[_Unit] | None) -> None:
@@ -258,7 +259,6 @@ def _resend_interval(settings: Settings, slowest: float, resend_after: float | N
 def _wait_units(
     app: Celery,
     units: list[_Unit],
-    doc: dict[str, Any],
     folder: Path,
     bar: Any,
     settings: Settings,
@@ -286,7 +286,7 @@ def _wait_units(
             raise TimeoutError(f"library build: {len(pending)} unit(s) not done in time, e.g. {pending[0].name}")
         if now - last > _resend_interval(settings, slowest, resend_after):
             for u in pending:
-                _send(app, u, doc, folder)
+                _send(app, u, folder)
             last = now
         time.sleep(poll)
 

@@ -4,27 +4,31 @@ import pytest
 from services.hypotheses.build import (
     CHAIN_TAUS,
     build_in_memory,
-    build_library,
     build_shard,
     count_poses,
     make_grid,
     merge_shards,
-    node_path,
     plan_build,
     plan_shards,
+    shard_name,
+    unique_rows,
+)
+from services.hypotheses.chamfer import quantised_dts, symmetric_q
+from services.hypotheses.library import LibraryParams, load_library, preset
+from services.hypotheses.pool import build_library
+from services.hypotheses.raster import SilhouetteRenderer, contour_points
+from services.hypotheses.shards import (
+    node_path,
     prepare_folder,
+    read_build,
     shard_dir,
     shard_from_bytes,
-    shard_name,
     shard_to_bytes,
-    unique_rows,
     write_library,
     write_merge,
     write_shard,
 )
-from services.hypotheses.chamfer import quantised_dts, symmetric_q
-from services.hypotheses.library import LibraryParams, load_library, preset, read_header
-from services.hypotheses.raster import SilhouetteRenderer, contour_points
+from services.io.library import read_header
 from tests.services.hypotheses.conftest import micro_params
 
 
@@ -163,11 +167,11 @@ def test_a_tree_merge_gives_a_valid_library_the_same_however_it_is_run(tmp_path)
     folder = tmp_path / "steps"
     prepare_folder(params, folder, grid.n_poses)
     for spec in reversed(plan.shards):
-        assert write_shard(params, folder, spec.index)
-    assert not write_shard(params, folder, 0)  # already there: a redelivered task changes nothing
+        assert write_shard(folder, spec.index)
+    assert not write_shard(folder, 0)  # already there: a redelivered task changes nothing
     for m in reversed(plan.merges):
-        assert write_merge(params, folder, m.index)
-    header = write_library(params, folder, tmp_path / "steps.ptlib")
+        assert write_merge(folder, m.index)
+    header = write_library(folder, tmp_path / "steps.ptlib")
     assert header["content_hash"] == reference.content_hash
     assert not folder.exists()
     assert load_library(tmp_path / "steps.ptlib").content_hash == reference.content_hash
@@ -206,4 +210,4 @@ def test_a_shard_folder_of_other_parameters_is_refused(tmp_path):
     with pytest.raises(ValueError, match="holds the shards of another build"):
         prepare_folder(micro_params(seed=1), tmp_path / "f", 400)
     with pytest.raises(ValueError, match="another build than these parameters"):
-        write_merge(micro_params(seed=1), tmp_path / "f", 0)
+        read_build(tmp_path / "f", expect=micro_params(seed=1))

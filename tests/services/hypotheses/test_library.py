@@ -4,16 +4,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.hypotheses.build import build_library
-from services.hypotheses.library import (
-    FORMAT_VERSION,
-    PRESETS,
-    LibraryParams,
-    load_library,
-    preset,
-    read_header,
-)
+from services.hypotheses.library import PRESETS, LibraryParams, load_library, preset
+from services.hypotheses.pool import build_library
 from services.io.files import FormatError
+from services.io.library import FORMAT_VERSION, read_header
 from tests.services.hypotheses.conftest import micro_params
 
 

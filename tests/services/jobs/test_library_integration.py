@@ -15,8 +15,10 @@ from pathlib import Path
 
 import pytest
 
-from services.hypotheses.build import build_in_memory, node_path, plan_build, shard_dir, shard_name
-from services.hypotheses.library import LibraryParams, preset, read_header
+from services.hypotheses.build import build_in_memory, plan_build, shard_name
+from services.hypotheses.library import LibraryParams, preset
+from services.hypotheses.shards import node_path, shard_dir
+from services.io.library import read_header
 from services.jobs.library import BuildFailed, build_distributed
 from tests.services.jobs.conftest import REPO
 

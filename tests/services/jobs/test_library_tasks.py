@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import pytest
 
-from services.hypotheses.build import make_grid, node_path, prepare_folder, shard_name
+from services.hypotheses.build import make_grid, shard_name
+from services.hypotheses.shards import node_path, prepare_folder
 from services.jobs import library
 from tests.services.hypotheses.conftest import micro_params
 
@@ -15,13 +16,13 @@ def test_the_shard_task_writes_its_shard_once(tmp_path):
     params = micro_params()
     folder = tmp_path / "shards"
     prepare_folder(params, folder, make_grid(params).n_poses)
-    assert library_shard(params.to_dict(), str(folder), 4) == 4
+    assert library_shard(str(folder), 4) == 4
     path = node_path(folder, shard_name(4))
     stamp = path.stat().st_mtime_ns
-    assert library_shard(params.to_dict(), str(folder), 4) == 4  # delivered again: nothing changes
+    assert library_shard(str(folder), 4) == 4  # delivered again: nothing changes
     assert path.stat().st_mtime_ns == stamp
     with pytest.raises(ValueError, match=r"shard index must be in 0\.\.5"):
-        library_shard(params.to_dict(), str(folder), 6)
+        library_shard(str(folder), 6)
 
 
 def test_a_failed_unit_leaves_its_reason_for_the_client(tmp_path):
@@ -29,7 +30,7 @@ def test_a_failed_unit_leaves_its_reason_for_the_client(tmp_path):
 
     folder = tmp_path / "shards"
     folder.mkdir()
-    library_merge_group.on_failure(ValueError("no such group"), "id", [{}, str(folder), 3], {}, None)
+    library_merge_group.on_failure(ValueError("no such group"), "id", [str(folder), 3], {}, None)
     assert library.failure_path(folder, "group", 3).read_text() == "ValueError: no such group"
     unit = library._Unit("group", 3, "merge-e00-l1-00003")
     with pytest.raises(library.BuildFailed, match="merge-e00-l1-00003 failed on a worker: ValueError: no such group"):
