@@ -4,6 +4,8 @@ A :class:`MocapClip` holds the world positions and orientations of every joint o
 skeleton, per frame, already converted to the posetrellis world convention (metres, z up). The
 readers (:mod:`services.motion.bvh`, :mod:`services.motion.asf_amc`) produce file-unit, file-axis
 forward kinematics; :func:`to_world` detects the length unit and the up axis and converts.
+:func:`services.motion.clips.load_clip` picks the reader by the file's suffix (this module imports
+neither reader, so that both can import it).
 
 Unit detection: the skeleton's span (the diagonal of its joints' bounding box, median over
 frames) is compared with a typical adult's stature (1.7 m) for each candidate unit (metres,
@@ -14,9 +16,7 @@ file axis along which the head lies above the median joint on average over the c
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
@@ -233,30 +233,3 @@ def to_world(
         unit=unit,
         up_axis=up,
     )
-
-
-MOCAP_SUFFIXES = (".bvh", ".amc")
-
-
-def load_clip(path: str | os.PathLike[str]) -> MocapClip:
-    """Read a BVH file, or an AMC file with its ASF skeleton, as a :class:`MocapClip`.
-
-    For ``NN_MM.amc`` the skeleton is ``NN.asf`` beside it, else ``NN_MM.asf``, else the only
-    ``.asf`` in the folder.
-
-    Raises
-    ------
-    ValueError
-        If the file is of another kind or cannot be parsed (the message names the file).
-    """
-    p = Path(path)
-    suffix = p.suffix.lower()
-    if suffix == ".bvh":
-        from services.motion.bvh import read_bvh
-
-        return read_bvh(p)
-    if suffix == ".amc":
-        from services.motion.asf_amc import find_asf, read_asf_amc
-
-        return read_asf_amc(find_asf(p), p)
-    raise ValueError(f"{p}: not a motion-capture file (expected .bvh, or .amc with its .asf)")

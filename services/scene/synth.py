@@ -42,9 +42,9 @@ from services.geometry.rigs import default_rig
 from services.io.calibration import write_calibration
 from services.io.files import write_json
 from services.io.sequence import GroundTruth, write_groundtruth
+from services.motion.clips import MOCAP_SUFFIXES, load_clip
 from services.motion.procedural import procedural_motion
 from services.motion.retarget import retarget
-from services.motion.skeleton import MOCAP_SUFFIXES, load_clip
 from services.motion.track import BodyMotion, concatenate
 
 FloatArray = NDArray[np.float64]

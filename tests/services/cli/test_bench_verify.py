@@ -7,7 +7,7 @@ import json
 import pytest
 
 from services.cli import main
-from services.hypotheses.pool import build_library
+from services.hypotheses import build_library
 from tests.helpers.scenes import write_scene
 from tests.services.hypotheses.conftest import micro_params
 

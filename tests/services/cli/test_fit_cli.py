@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from services.cli import main
-from services.hypotheses.pool import build_library
+from services.hypotheses import build_library
 from services.io.likelihoods import read_likelihoods
 from tests.services.hypotheses.conftest import micro_params
 

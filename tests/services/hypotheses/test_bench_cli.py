@@ -5,7 +5,7 @@ import pytest
 
 from services.cli import bench_hypotheses
 from services.cli.errors import CliError
-from services.hypotheses.pool import build_library
+from services.hypotheses import build_library
 from tests.services.hypotheses.conftest import micro_params
 
 

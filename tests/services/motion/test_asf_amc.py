@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 from services.motion.asf_amc import find_asf, parse_amc, parse_asf, read_asf_amc
+from services.motion.clips import load_clip
 from services.motion.retarget import find_joints
-from services.motion.skeleton import load_clip
 
 ASF = """:version 1.10
 :units

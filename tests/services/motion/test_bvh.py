@@ -3,7 +3,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from services.motion.bvh import forward_kinematics, parse_bvh, read_bvh
-from services.motion.skeleton import UNITS, axis_change, detect_unit, euler_matrices, load_clip
+from services.motion.clips import load_clip
+from services.motion.skeleton import UNITS, axis_change, detect_unit, euler_matrices
 from tests.services.motion.samples import LEFT_ARM_UP, REST, simple_bvh
 
 

@@ -3,8 +3,9 @@ import pytest
 
 from services.body.model import DEFAULT_BODY, POSE_INDEX, forward_kinematics, within_limits, wrap_angle
 from services.motion.bvh import read_bvh
+from services.motion.clips import load_clip
 from services.motion.retarget import arm_angles, find_joints, retarget, torso_angles, torso_frames
-from services.motion.skeleton import MocapClip, load_clip
+from services.motion.skeleton import MocapClip
 from tests.services.motion.samples import LEFT_ARM_UP, LEFT_ELBOW_BENT, REST, RIGHT_ARM_FORWARD, frame, simple_bvh
 
 
