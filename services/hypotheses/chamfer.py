@@ -10,6 +10,11 @@ Templates are point lists relative to their reference point (the torso centre), 
 templates at once in CSR form: template ``i`` is ``pts[ptr[i]:ptr[i + 1]]``, rows ``(dx, dy)``.
 Positions are the reference point's ``(x, y) = (col, row)`` in the image.
 
+The sum itself is :func:`services.render.contour.chamfer_sum`, the one compiled loop that matching,
+clustering and verification share; each caller here only chooses its early exit. The public
+functions check their index arguments (template ids, offsets, shapes, dtypes) and raise
+``ValueError`` before calling numba, which does not bounds-check.
+
 Every compiled kernel here has a plain numpy reference (``*_reference``) that the tests compare
 it with.
 """
@@ -198,10 +203,11 @@ def template_distance(
     The mean of :func:`services.render.contour.chamfer_sum` over the template's points (every
     ``stride``-th with ``stride`` > 1), ``tau`` for an empty template; the sum stops as soon as it
     passes ``limit`` times the number of points (``limit = inf``: exact). Compiled, for use inside
-    kernels; ``t`` must name a template of ``ptr`` (checked: ``ValueError``).
+    kernels whose public wrappers check the template ids (:func:`check_template_ids`); an id
+    outside ``ptr`` gives NaN (a guard: nothing is read).
     """
     if t < 0 or t + 1 >= ptr.shape[0]:
-        raise ValueError("template_distance: template id outside ptr")
+        return np.nan
     a, b = ptr[t], ptr[t + 1]
     n = (b - a + stride - 1) // stride
     if n <= 0:
@@ -374,7 +380,7 @@ def best_in_window(
 @numba.njit(cache=True, nogil=True)
 def _directed_q(dtq: NDArray[np.uint8], pts: NDArray[np.int16], a: int, b: int, cx: int, cy: int) -> float:
     # the distance images hold 1/16 pixel, capped at 255 (a point outside counts the cap)
-    return chamfer_sum(dtq, pts, a, b, 1, cx, cy, 255.0, np.inf) / max(b - a, 1) / DT_QUANT
+    return chamfer_sum(dtq, pts, a, b, 1, cx, cy, 255.0, None) / max(b - a, 1) / DT_QUANT
 
 
 @numba.njit(cache=True, nogil=True)

@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 from services.hypotheses.chamfer import (
     _int_array,
     best_in_window,
-    check_template_ids,
     check_templates,
     score_pairs,
     template_distance,
@@ -525,6 +524,55 @@ def _traverse(
             break
 
 
+@numba.njit(cache=True, nogil=True)
+def _tree_problem(
+    level_ptr: IntArray, node_tpl: IntArray, child_ptr: IntArray, children: IntArray, tpl_ptr: IntArray, n_points: int
+) -> int:
+    """0 when the arrays form a tree the traversal can walk, else the number of the first problem found.
+
+    Each test reads only what the tests before it made safe to read.
+    """
+    levels = level_ptr.shape[0] - 1
+    n_nodes = node_tpl.shape[0]
+    if levels < 1 or level_ptr[0] != 0 or level_ptr[levels] != n_nodes:
+        return 1
+    for k in range(levels):
+        if level_ptr[k + 1] < level_ptr[k]:
+            return 1
+    n_tpl = tpl_ptr.shape[0] - 1
+    for i in range(n_nodes):
+        t = node_tpl[i]
+        if t < 0 or t >= n_tpl:
+            return 2
+        if tpl_ptr[t] < 0 or tpl_ptr[t + 1] < tpl_ptr[t] or tpl_ptr[t + 1] > n_points:
+            return 3
+    if child_ptr.shape[0] != n_nodes + 1 or child_ptr[0] < 0 or child_ptr[n_nodes] > children.shape[0]:
+        return 4
+    for i in range(n_nodes):
+        if child_ptr[i + 1] < child_ptr[i]:
+            return 4
+    parent = np.zeros(n_nodes, dtype=np.bool_)
+    for k in range(levels - 1):
+        for j in range(child_ptr[level_ptr[k]], child_ptr[level_ptr[k + 1]]):
+            c = children[j]
+            if c < level_ptr[k + 1] or c >= level_ptr[k + 2]:
+                return 5
+            if parent[c]:
+                return 6
+            parent[c] = True
+    return 0
+
+
+_TREE_PROBLEMS = {
+    1: "level_ptr must rise from 0 to the number of nodes",
+    2: "node_tpl must name existing templates",
+    3: "tpl_ptr must hold non-decreasing offsets into the template points for every node's template",
+    4: "child_ptr must hold one more non-decreasing offset than there are nodes, into the children",
+    5: "the children of each level but the last must be nodes of the next level",
+    6: "a node is the child of more than one parent (children must form a tree)",
+}
+
+
 def check_tree(
     level_ptr: IntArray,
     node_tpl: IntArray,
@@ -537,31 +585,19 @@ def check_tree(
 ) -> tuple[IntArray, IntArray, IntArray, IntArray, IntArray, NDArray[np.int16], FloatArray, IntArray]:
     """The arrays of a template tree as the compiled traversal takes them, checked.
 
-    Raises ``ValueError`` unless ``level_ptr`` starts at 0 and ends at the node count, every node
-    matches with an existing template, the children of each node but the leaves are distinct nodes
-    of the next level (each with one parent), and there is one threshold and one step (>= 1) per level.
+    Raises ``ValueError`` unless ``level_ptr`` rises from 0 to the node count, every node matches
+    with an existing template, the children of each node but the leaves are distinct nodes of the
+    next level (each with one parent), and there is one threshold and one step (>= 1) per level.
     """
     lp = _int_array(level_ptr, "level_ptr")
-    levels = len(lp) - 1
     nt = _int_array(node_tpl, "node_tpl")
-    n_nodes = len(nt)
-    if levels < 1 or lp[0] != 0 or lp[-1] != n_nodes or np.any(np.diff(lp) < 0):
-        raise ValueError(f"level_ptr must rise from 0 to the {n_nodes} nodes, got {lp.tolist()}")
-    tptr, tpts = check_templates(tpl_ptr, tpl_pts)
-    check_template_ids(nt, tptr, len(tpts), "node_tpl")
     cp = _int_array(child_ptr, "child_ptr")
     ch = _int_array(children, "children")
-    if len(cp) != n_nodes + 1 or (n_nodes and (cp[0] < 0 or cp[-1] > len(ch) or np.any(np.diff(cp) < 0))):
-        raise ValueError(f"child_ptr must hold {n_nodes + 1} non-decreasing offsets into the {len(ch)} children")
-    used = []
-    for level in range(levels - 1):
-        kids = ch[cp[lp[level]] : cp[lp[level + 1]]]
-        if kids.size and (kids.min() < lp[level + 1] or kids.max() >= lp[level + 2]):
-            raise ValueError(f"the children of level {level} must be nodes of level {level + 1}")
-        used.append(kids)
-    every = np.concatenate(used) if used else ch[:0]
-    if every.size and np.bincount(every).max() > 1:
-        raise ValueError("a node is the child of more than one parent (children must form a tree)")
+    tptr, tpts = check_templates(tpl_ptr, tpl_pts)
+    problem = _tree_problem(lp, nt, cp, ch, tptr, len(tpts))
+    if problem:
+        raise ValueError(f"not a template tree: {_TREE_PROBLEMS[problem]}")
+    levels = len(lp) - 1
     thr = np.ascontiguousarray(thresholds, dtype=np.float64)
     st = _int_array(np.asarray(steps), "steps")
     if thr.shape != (levels,) or st.shape != (levels,) or np.any(st < 1):

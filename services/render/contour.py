@@ -12,7 +12,7 @@ Contour pixel
 Truncated chamfer sum
     ``sum_t min(DT(p + t), tau)`` over template points ``t`` placed at ``p``, a point outside the
     image counting ``tau`` (:func:`chamfer_sum`). Callers divide by the number of points. The sum
-    stops early once it exceeds a bound; each caller chooses the bound (``inf``: never), so every
+    stops early once it exceeds a bound; each caller chooses the bound (``None``: never), so every
     early exit of the matching and clustering code is this one rule.
 
 Every compiled kernel here has a plain numpy reference (``*_reference``) that the tests compare
@@ -32,10 +32,10 @@ BoolImage = NDArray[np.bool_]
 def is_contour(image: NDArray[np.generic], r: int, c: int) -> bool:
     """Whether pixel ``(r, c)`` of ``image`` (nonzero: foreground) is a contour pixel.
 
-    Compiled; the caller keeps ``(r, c)`` inside the image (numba does not check).
+    Compiled, for use inside other kernels; a pixel outside the image is no contour pixel.
     """
     height, width = image.shape
-    if image[r, c] == 0:
+    if not (0 <= r < height and 0 <= c < width) or image[r, c] == 0:
         return False
     return (
         r == 0
@@ -94,7 +94,7 @@ def chamfer_sum(
     x0: int,
     y0: int,
     tau: float,
-    budget: float,
+    budget: float | None,
 ) -> float:
     """Truncated chamfer sum of template points ``pts[a:b:stride]`` placed at ``(x0, y0)``.
 
@@ -108,26 +108,28 @@ def chamfer_sum(
     pts : (M, 2) int array
         Template points ``(dx, dy)``, pixels.
     a, b, stride : int
-        The points used: ``a, a + stride, ... < b``; ``0 <= a <= b <= M``, ``stride >= 1``
-        (checked: a ``ValueError`` otherwise).
+        The points used: ``a, a + stride, ... < b``; ``0 <= a <= b <= M``, ``stride >= 1`` (else
+        the result is NaN and nothing is read).
     x0, y0 : int
         Where the template's reference point is placed ``(col, row)``.
     tau : float
         Truncation (``inf``: none).
-    budget : float
+    budget : float or None
         Early exit: the sum stops after the first point at which it exceeds ``budget`` and returns
         the running sum then. A result above ``budget`` therefore means "stopped, the full sum is at
-        least this"; a result at or below it is the full sum. ``inf``: no early exit.
+        least this"; a result at or below it is the full sum. ``None``: no early exit (numba then
+        compiles the loop without the test, which costs a fifth of the time per point; ``inf``
+        gives the same sum).
 
     Returns
     -------
     float
         The (running) sum, pixels (or the distance image's unit).
     """
-    if a < 0 or b > pts.shape[0] or a > b:
-        raise ValueError("chamfer_sum: the point range a:b must satisfy 0 <= a <= b <= len(pts)")
-    if stride < 1:
-        raise ValueError("chamfer_sum: stride must be >= 1")
+    # a guard, not the check: the public wrappers raise ValueError before (an exception here would
+    # cost a third of the time per call in the clustering's inner loop)
+    if a < 0 or b > pts.shape[0] or a > b or stride < 1:
+        return np.nan
     height, width = dt.shape
     s = 0.0
     for i in range(a, b, stride):
@@ -138,7 +140,7 @@ def chamfer_sum(
             s += d if d < tau else tau
         else:
             s += tau
-        if s > budget:
+        if budget is not None and s > budget:
             break
     return s
 
@@ -152,11 +154,11 @@ def chamfer_sum_reference(
     x0: int,
     y0: int,
     tau: float,
-    budget: float,
+    budget: float | None,
 ) -> float:
     """:func:`chamfer_sum` with numpy (a sequential cumulative sum; for tests)."""
     if a < 0 or b > len(pts) or a > b or stride < 1:
-        raise ValueError("chamfer_sum_reference: bad point range or stride")
+        return float("nan")
     p = np.asarray(pts[a:b:stride], dtype=np.int64)
     if len(p) == 0:
         return 0.0
@@ -167,5 +169,5 @@ def chamfer_sum_reference(
     looked = np.asarray(dt[v[inside], u[inside]], dtype=np.float64)
     d[inside] = np.where(looked < tau, looked, tau)
     running = np.cumsum(d)
-    over = np.flatnonzero(running > budget)
+    over = np.flatnonzero(running > (np.inf if budget is None else budget))
     return float(running[over[0]] if over.size else running[-1])

@@ -186,10 +186,10 @@ def _contour_sums(
         by_group[fill[g], 1] = pts[k, 1]
         fill[g] += 1
     # the distance is truncated already: no truncation (tau = inf) and no early exit here
-    out[0, 0] = chamfer_sum(distance, pts, 0, n, 1, 0, 0, np.inf, np.inf)
+    out[0, 0] = chamfer_sum(distance, pts, 0, n, 1, 0, 0, np.inf, None)
     out[0, 1] = n
     for g in range(n_groups):
-        out[1 + g, 0] = chamfer_sum(distance, by_group, start[g], start[g + 1], 1, 0, 0, np.inf, np.inf)
+        out[1 + g, 0] = chamfer_sum(distance, by_group, start[g], start[g + 1], 1, 0, 0, np.inf, None)
         out[1 + g, 1] = start[g + 1] - start[g]
     if n == 0 or points.shape[0] == 0:
         return out, np.nan

@@ -164,7 +164,7 @@ def test_match_tree_refuses_arrays_that_are_no_tree_over_the_templates(tiny_libr
     assert len(run().exemplars) <= 10
     skipped = children.copy()
     skipped[0] = lp[3]  # a root's child on the leaf level
-    with pytest.raises(ValueError, match="the children of level 0 must be nodes of level 1"):
+    with pytest.raises(ValueError, match="the children of each level but the last must be nodes of the next level"):
         run(children=skipped)
     twice = children.copy()
     twice[1] = twice[0]
@@ -172,11 +172,11 @@ def test_match_tree_refuses_arrays_that_are_no_tree_over_the_templates(tiny_libr
         run(children=twice)
     node_tpl = np.array(eset.node_tpl)
     node_tpl[-1] = eset.n_exemplars
-    with pytest.raises(ValueError, match="node_tpl must name templates"):
+    with pytest.raises(ValueError, match="node_tpl must name existing templates"):
         run(node_tpl=node_tpl)
     with pytest.raises(ValueError, match="need 4 thresholds and 4 steps"):
         run(thresholds=eset.thresholds[:3])
-    with pytest.raises(ValueError, match="level_ptr must rise from 0"):
+    with pytest.raises(ValueError, match="level_ptr must rise from 0 to the number of nodes"):
         run(level_ptr=lp[::-1].copy())
-    with pytest.raises(ValueError, match="child_ptr must hold"):
+    with pytest.raises(ValueError, match="child_ptr must hold one more"):
         run(child_ptr=np.asarray(eset.child_ptr)[:-1])

@@ -43,7 +43,7 @@ def test_chamfer_sum_equals_the_reference_bit_for_bit(rng, dtype):
         stride = int(rng.integers(1, 4))
         x0, y0 = int(rng.integers(-5, 45)), int(rng.integers(-5, 35))
         tau = float(rng.choice([np.inf, 8.0, 255.0, 3.5]))
-        budget = float(rng.choice([np.inf, rng.uniform(0, 400)]))
+        budget = [None, np.inf, float(rng.uniform(0, 400))][int(rng.integers(0, 3))]
         got = chamfer_sum(dt, pts, a, b, stride, x0, y0, tau, budget)
         assert got == chamfer_sum_reference(dt, pts, a, b, stride, x0, y0, tau, budget)
 
@@ -52,6 +52,7 @@ def test_the_early_exit_returns_the_running_sum_once_it_exceeds_the_budget():
     dt = np.full((10, 10), 2.0, np.float32)
     pts = np.zeros((5, 2), np.int16)
     assert chamfer_sum(dt, pts, 0, 5, 1, 3, 3, 8.0, np.inf) == 10.0
+    assert chamfer_sum(dt, pts, 0, 5, 1, 3, 3, 8.0, None) == 10.0
     # a budget of 5: the sum stops after the third point (6 > 5); at or below the budget it is exact
     assert chamfer_sum(dt, pts, 0, 5, 1, 3, 3, 8.0, 5.0) == 6.0
     assert chamfer_sum(dt, pts, 0, 5, 1, 3, 3, 8.0, 10.0) == 10.0
@@ -62,11 +63,9 @@ def test_the_early_exit_returns_the_running_sum_once_it_exceeds_the_budget():
     assert chamfer_sum(dt, pts, 2, 2, 1, 3, 3, 8.0, np.inf) == 0.0
 
 
-def test_chamfer_sum_checks_its_point_range():
+def test_chamfer_sum_reads_nothing_outside_its_points():
     dt = np.zeros((4, 4), np.float32)
     pts = np.zeros((3, 2), np.int16)
-    for a, b in ((-1, 2), (0, 4), (2, 1)):
-        with pytest.raises(ValueError, match="0 <= a <= b <= len"):
-            chamfer_sum(dt, pts, a, b, 1, 0, 0, 8.0, np.inf)
-    with pytest.raises(ValueError, match="stride must be >= 1"):
-        chamfer_sum(dt, pts, 0, 3, 0, 0, 0, 8.0, np.inf)
+    for a, b, stride in ((-1, 2, 1), (0, 4, 1), (2, 1, 1), (0, 3, 0)):
+        assert np.isnan(chamfer_sum(dt, pts, a, b, stride, 0, 0, 8.0, np.inf))
+        assert np.isnan(chamfer_sum_reference(dt, pts, a, b, stride, 0, 0, 8.0, np.inf))
