@@ -1,12 +1,15 @@
 """``posetrellis bench evidence``: what keeping stage 1's evidence for the later stages costs.
 
-Stage 1 stores, per person and frame, the verified hypotheses and the image evidence that later
-stages verify against again (:mod:`services.io.records`); the alternative is for the trajectory
-stage to recompute the pre-processing of every frame. This benchmark runs stage 1 on sequences and
-reports, per person-frame, the stored bytes (JSON payload, binary arrays, and of those the colours,
-the edges and masks, the hypotheses and candidates), the milliseconds to encode and decode a frame,
-and to rebuild verification's observations from decoded evidence; beside them, the milliseconds
-the pre-processing of a frame takes (what recomputing would cost per frame, before any warm-up).
+Stage 1 stores, per person and frame, the verified hypotheses and the image evidence that the
+pre-processing derived (edges and masks in the regions of interest; :mod:`services.io.records`);
+the colours the texture terms need are the frame's images, read again from the stored sequence.
+The alternatives were to store colour crops too, or to recompute the pre-processing in the
+trajectory stage. This benchmark runs stage 1 on sequences and reports, per person-frame, the stored
+bytes (JSON payload, binary arrays, of those the edges and masks and the hypotheses and candidates)
+and what lossless colour crops of the rendering windows would add (PNG); per frame, the
+milliseconds to encode and decode a frame's records, to read the frame's images, and to rebuild
+verification's observations (with colours) from them; beside them, the milliseconds the
+pre-processing of a frame takes (what recomputing would cost per frame, before any warm-up).
 """
 
 from __future__ import annotations
@@ -17,31 +20,45 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
 from services.bench.report import BenchReport
 from services.hypotheses import load_library
 from services.io.records import decode_observation, encode_observation
 from services.io.sequence import open_sequence
 from services.pipeline.config import PipelineConfig, job_chunks
 from services.pipeline.frames import sequence_backgrounds
+from services.pipeline.records import FrameObservation
 from services.pipeline.stages import detect_chunk
 from services.verify import observations
 
 
 def _blob_parts(data: bytes) -> dict[str, int]:
-    """Compressed bytes of the blob's members, grouped: colour, edges and masks, hypotheses and candidates."""
+    """Compressed bytes of the blob's members, grouped: edges and masks, hypotheses and candidates."""
     import zipfile
 
-    out = {"colour": 0, "edges_masks": 0, "arrays": 0}
+    out = {"edges_masks": 0, "arrays": 0}
     with zipfile.ZipFile(io.BytesIO(data)) as zf:
         for info in zf.infolist():
             name = info.filename
-            if name.endswith(".colour.npy"):
-                out["colour"] += info.compress_size
-            elif name.endswith((".edges.npy", ".mask.npy")):
+            if name.endswith((".edges.npy", ".mask.npy")):
                 out["edges_masks"] += info.compress_size
             else:
                 out["arrays"] += info.compress_size
     return out
+
+
+def _colour_png_bytes(obs: FrameObservation, images: dict[str, NDArray[np.uint8]]) -> int:
+    """What storing the rendering windows' colours losslessly (PNG) would take for a frame."""
+    total = 0
+    for p in obs.people:
+        for v in p.evidence.views if p.evidence is not None else ():
+            a0, b0, w, h = v.window
+            ok, png = cv2.imencode(".png", images[v.camera][b0 : b0 + h, a0 : a0 + w])
+            total += int(png.size) if ok else 0
+    return total
 
 
 def bench_evidence(
@@ -65,9 +82,9 @@ def bench_evidence(
     Returns
     -------
     BenchReport
-        ``document``: ``bytes_per_person_frame`` (``payload``, ``data`` and of the data ``colour``,
-        ``edges_masks``, ``arrays``), ``ms_per_frame`` (``encode``, ``decode``, ``observations``,
-        ``preprocess``), ``frames``, ``person_frames``.
+        ``document``: ``bytes_per_person_frame`` (``payload``, ``data`` and of the data
+        ``edges_masks``, ``arrays``; ``colour_png``, not stored), ``ms_per_frame`` (``encode``,
+        ``decode``, ``read_images``, ``observations``, ``preprocess``), ``frames``, ``person_frames``.
     """
     if config.library is None:
         raise ValueError("bench evidence needs a library (verification keeps the evidence)")
@@ -75,8 +92,8 @@ def bench_evidence(
         raise ValueError(f"frames must be at least 1, got {frames}")
     library = load_library(config.library)
     person_frames = n_frames = 0
-    sums = {"payload": 0, "data": 0, "colour": 0, "edges_masks": 0, "arrays": 0}
-    ms = {"encode": 0.0, "decode": 0.0, "observations": 0.0, "preprocess": 0.0}
+    sums = {"payload": 0, "data": 0, "edges_masks": 0, "arrays": 0, "colour_png": 0}
+    ms = {"encode": 0.0, "decode": 0.0, "read_images": 0.0, "observations": 0.0, "preprocess": 0.0}
     for path in sequences:
         with open_sequence(path) as seq:
             indices = list(seq.indices[:frames])
@@ -93,13 +110,17 @@ def bench_evidence(
                     t1 = time.perf_counter()
                     back = decode_observation(json.loads(json.dumps(payload)), data)
                     t2 = time.perf_counter()
+                    images = {c: seq.read_frame(c, o.index) for c in seq.cameras}
+                    t3 = time.perf_counter()
                     for p in back.people:
                         if p.evidence is not None:
-                            observations(p.evidence, seq.rig, config.verify)
-                    t3 = time.perf_counter()
+                            observations(p.evidence, seq.rig, config.verify, images)
+                    t4 = time.perf_counter()
                     ms["encode"] += 1e3 * (t1 - t0)
                     ms["decode"] += 1e3 * (t2 - t1)
-                    ms["observations"] += 1e3 * (t3 - t2)
+                    ms["read_images"] += 1e3 * (t3 - t2)
+                    ms["observations"] += 1e3 * (t4 - t3)
+                    sums["colour_png"] += _colour_png_bytes(back, images)
                     sums["payload"] += len(json.dumps(payload).encode())
                     sums["data"] += len(data)
                     for k, v in _blob_parts(data).items():
@@ -122,12 +143,13 @@ def bench_evidence(
         "stored per person-frame:",
         f"  {'JSON payload':<34} {per_pf['payload'] / 1024:8.1f} KiB",
         f"  {'binary arrays (compressed)':<34} {per_pf['data'] / 1024:8.1f} KiB",
-        f"  {'  of which colours (PNG)':<34} {per_pf['colour'] / 1024:8.1f} KiB",
         f"  {'  of which edges and masks':<34} {per_pf['edges_masks'] / 1024:8.1f} KiB",
         f"  {'  of which hypotheses, candidates':<34} {per_pf['arrays'] / 1024:8.1f} KiB",
+        f"  {'(colour windows as PNG, not stored)':<34} {per_pf['colour_png'] / 1024:8.1f} KiB",
         "milliseconds per frame (one core):",
         f"  {'encode (stage 1, storing)':<34} {per_frame['encode']:8.1f}",
         f"  {'decode (trajectory stage, reading)':<34} {per_frame['decode']:8.1f}",
+        f"  {'read the frame images (colours)':<34} {per_frame['read_images']:8.1f}",
         f"  {'observations from the evidence':<34} {per_frame['observations']:8.1f}",
         f"  {'pre-processing (to recompute)':<34} {per_frame['preprocess']:8.1f}  (before any warm-up)",
     ]

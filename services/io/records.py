@@ -3,7 +3,7 @@
 A :class:`~services.pipeline.records.FrameObservation` is stored as a small JSON document (what a
 person reading the database wants to see: people, regions of interest, counts, timings) plus one
 binary blob holding every array (``.npz``, deflated): candidates and verified hypotheses at full
-float64 precision, and the image evidence (edges and masks bit-packed, colours as PNG, lossless).
+float64 precision, and the image evidence (edges and masks, bit-packed).
 Reading the pair back gives records equal to the written ones, so a hypothesis scores the same
 against the stored evidence as it did in stage 1. A :class:`~services.pipeline.records.TrajectoryState`
 is stored as JSON.
@@ -15,7 +15,6 @@ import io
 from collections.abc import Mapping
 from typing import Any
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -80,11 +79,6 @@ def encode_observation(obs: FrameObservation) -> tuple[dict[str, Any], bytes]:
             for j, v in enumerate(p.evidence.views):
                 arrays[f"p{k}.v{j}.edges"] = _pack_bits(v.edges)
                 arrays[f"p{k}.v{j}.mask"] = _pack_bits(v.mask)
-                if v.colour is not None:
-                    ok, png = cv2.imencode(".png", v.colour)
-                    if not ok:
-                        raise ValueError(f"frame {obs.index}: could not encode the colours of {v.camera}")
-                    arrays[f"p{k}.v{j}.colour"] = png.reshape(-1)
                 views.append(
                     {
                         "camera": v.camera,
@@ -92,8 +86,6 @@ def encode_observation(obs: FrameObservation) -> tuple[dict[str, Any], bytes]:
                         "window": [int(x) for x in v.window],
                         "scale": float(v.scale),
                         "visible": bool(v.visible),
-                        "colour": v.colour is not None,
-                        "luminance": float(v.luminance),
                     }
                 )
             evidence = {"position": _floats(p.evidence.position), "views": views}
@@ -172,9 +164,6 @@ def decode_observation(payload: Mapping[str, Any], data: bytes | None) -> FrameO
             views = []
             for j, v in enumerate(p["evidence"]["views"]):
                 _, _, w, h = v["bbox"]
-                colour = None
-                if v["colour"]:
-                    colour = np.asarray(cv2.imdecode(arrays[f"p{k}.v{j}.colour"], cv2.IMREAD_UNCHANGED), dtype=np.uint8)
                 views.append(
                     ViewEvidence(
                         camera=v["camera"],
@@ -184,8 +173,6 @@ def decode_observation(payload: Mapping[str, Any], data: bytes | None) -> FrameO
                         visible=bool(v["visible"]),
                         edges=_unpack_bits(arrays[f"p{k}.v{j}.edges"], (h, w)),
                         mask=_unpack_bits(arrays[f"p{k}.v{j}.mask"], (h, w)),
-                        colour=colour,
-                        luminance=float(v["luminance"]),
                     )
                 )
             evidence = PersonEvidence(

@@ -83,19 +83,15 @@ def _person_record(
 
 
 def detect_frame(
-    fp: FramePreprocess,
-    images: Mapping[str, NDArray[np.uint8]] | None,
-    rig: Rig,
-    config: PipelineConfig,
-    library: Library | None,
+    fp: FramePreprocess, rig: Rig, config: PipelineConfig, library: Library | None
 ) -> tuple[PersonObservation, ...]:
     """Hypothesis generation and verification of one pre-processed frame's people.
 
     With a ``library``, each person's candidates are generated, the best
     ``config.verify.max_hypotheses`` are verified against the evidence :func:`gather_evidence`
-    keeps (``images`` give it colours), and the best ``config.keep_candidates`` candidates and
-    ``config.verify.keep`` verified hypotheses go into the record with the evidence. Without one,
-    the records hold the detections only.
+    keeps, and the best ``config.keep_candidates`` candidates and ``config.verify.keep`` verified
+    hypotheses go into the record with the evidence. Without one, the records hold the detections
+    only.
     """
     if library is None:
         return tuple(
@@ -106,7 +102,7 @@ def detect_frame(
     m = config.verify.max_hypotheses
     people = []
     for person in fp.people:
-        evidence = gather_evidence(fp, person.id, rig, config.verify, dict(images) if images is not None else None)
+        evidence = gather_evidence(fp, person.id, rig, config.verify)
         kept, hyps = Candidates.empty(), Hypotheses.empty()
         if person.id in cands:
             c = cands[person.id]
@@ -142,7 +138,7 @@ def detect_chunk(
     """Stage 1 for one chunk of frame indices (one of :func:`services.pipeline.config.job_chunks`).
 
     Each frame is pre-processed (the background model warmed up from the frames before the chunk),
-    then its people go through :func:`detect_frame` while the frame's images are at hand.
+    then its people go through :func:`detect_frame`.
 
     Returns
     -------
@@ -161,21 +157,12 @@ def detect_chunk(
     if not frames:
         return []
     start = time.perf_counter()
-    latest: dict[str, NDArray[np.uint8]] = {}
-
-    def reading(camera: str, index: int) -> NDArray[np.uint8]:
-        # the pre-processing reads each camera's frame once; keep it for the evidence's colours
-        image = read_frame(camera, index)
-        latest[camera] = image
-        return image
-
-    pre = Preprocessor(reading, rig, list(all_indices), config.preprocess, backgrounds)
+    # frame by frame, so that a chunk's pre-processed frames (full-size masks) are not all held at once
+    pre = Preprocessor(read_frame, rig, list(all_indices), config.preprocess, backgrounds)
     out = []
     for index in frames:
-        latest.clear()
         fp = pre.process(index)
-        people = detect_frame(fp, latest if library is not None else None, rig, config, library)
-        out.append((fp, people))
+        out.append((fp, detect_frame(fp, rig, config, library)))
     per_frame = (time.perf_counter() - start) / len(frames)
     return [
         FrameObservation(

@@ -1,18 +1,17 @@
 """The image evidence about one person in one frame, as the later stages need it again.
 
 Verification scores a hypothesis against each camera's evidence: the pre-processing's Canny edges
-and improved foreground mask in the person's region of interest, and (for texture) the colours
-around it. Stage 1 verifies its detections; the trajectory stage later verifies predictions, the
-texture stage acquires textures and the particle filter weighs particles against the same
-evidence, in another process and often on another machine. :class:`PersonEvidence` is that
-evidence in compact form (what stage 1 stores per person and frame) and :func:`observations`
-turns it into the :class:`~services.verify.measures.ViewObservation` list that
-:func:`~services.verify.verify.verify` measures against. Stage 1 itself verifies through
-:func:`observations` of the evidence it stores, so a hypothesis scores identically in both stages.
-
-Arrays are kept at the image's own resolution (verification renders there and converts distances
-to the matching scale with ``scale``): edges and mask inside the region of interest, the colours of
-the whole rendering window, and the image's mean ``R + G + B`` (the normalisation of section 3.7).
+and improved foreground mask in the person's region of interest, and (for texture) the image's
+colours around it. Stage 1 verifies its detections; the trajectory stage later verifies
+predictions, the texture stage acquires textures and the particle filter weighs particles against
+the same evidence, in another process and often on another machine. :class:`PersonEvidence` is
+what the pre-processing derived, in compact form (what stage 1 stores per person and frame: edges
+and mask at the image's own resolution inside the region of interest, and the rendering window);
+the colours are the frame's images themselves, which every stage can read from the stored
+sequence. :func:`observations` turns evidence (and, for texture, the frame's images) into the
+:class:`~services.verify.measures.ViewObservation` list that :func:`~services.verify.verify.verify`
+measures against. Stage 1 itself verifies through :func:`observations` of the evidence it stores,
+so a hypothesis scores identically in both stages.
 """
 
 from __future__ import annotations
@@ -27,7 +26,7 @@ from services.geometry.distance import distance_transform
 from services.preprocess.results import FramePreprocess
 from services.render.model import silhouette_edges
 from services.verify.config import VerifyConfig
-from services.verify.measures import MAX_CONTOUR_POINTS, ViewObservation
+from services.verify.measures import MAX_CONTOUR_POINTS, ViewObservation, normalised_rgb
 
 FloatArray = NDArray[np.float64]
 
@@ -53,10 +52,6 @@ class ViewEvidence:
         Canny edges of the region of interest near the improved mask (``bbox`` size).
     mask : (h, w) bool array
         The improved foreground mask (the person's voxels projected back; ``bbox`` size).
-    colour : (H, W, 3) uint8 array or None
-        The image inside ``window``, BGR; None when the frame's images were not kept.
-    luminance : float
-        The whole image's mean ``R + G + B`` (0 without ``colour``).
     """
 
     camera: str
@@ -66,8 +61,6 @@ class ViewEvidence:
     visible: bool
     edges: NDArray[np.bool_]
     mask: NDArray[np.bool_]
-    colour: NDArray[np.uint8] | None = None
-    luminance: float = 0.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,21 +88,7 @@ def window_of(bbox: tuple[int, int, int, int], pad: float, width: int, height: i
     return a0, b0, a1 - a0, b1 - b0
 
 
-def image_luminance(image: NDArray[np.uint8]) -> float:
-    """The mean ``R + G + B`` of an ``(H, W, 3)`` image (the normalisation of :func:`normalised_rgb`)."""
-    a = np.asarray(image, dtype=np.float32)
-    if a.ndim != 3 or a.shape[2] != 3:
-        raise ValueError(f"expected an (H, W, 3) colour image, got shape {a.shape}")
-    return float(a.sum(axis=2).mean())
-
-
-def gather_evidence(
-    frame: FramePreprocess,
-    person: int,
-    rig: Rig,
-    config: VerifyConfig,
-    images: dict[str, NDArray[np.uint8]] | None = None,
-) -> PersonEvidence:
+def gather_evidence(frame: FramePreprocess, person: int, rig: Rig, config: VerifyConfig) -> PersonEvidence:
     """The evidence about one person of a pre-processed frame.
 
     Parameters
@@ -120,8 +99,6 @@ def gather_evidence(
     rig : Rig
     config : VerifyConfig
         Its ``window_pad`` sets the rendering windows.
-    images : dict of camera name to (H, W, 3) uint8 array, optional
-        The frame's images; with them each view keeps its window's colours.
 
     Raises
     ------
@@ -138,11 +115,6 @@ def gather_evidence(
             continue
         cam = rig.cameras[rig.names.index(view.camera)]
         window = window_of(view.bbox, config.window_pad, cam.width, cam.height)
-        colour, luminance = None, 0.0
-        if images is not None and view.camera in images:
-            a0, b0, ww, wh = window
-            colour = np.ascontiguousarray(images[view.camera][b0 : b0 + wh, a0 : a0 + ww])
-            luminance = image_luminance(images[view.camera])
         views.append(
             ViewEvidence(
                 camera=view.camera,
@@ -152,21 +124,25 @@ def gather_evidence(
                 visible=bool(view.visible),
                 edges=np.ascontiguousarray(view.edges, dtype=bool),
                 mask=np.ascontiguousarray(view.mask, dtype=bool),
-                colour=colour,
-                luminance=luminance,
             )
         )
     position = np.asarray(frame.people[ids.index(person)].position, dtype=np.float64)
     return PersonEvidence(position=position, views=tuple(views))
 
 
-def observations(evidence: PersonEvidence, rig: Rig, config: VerifyConfig) -> list[ViewObservation]:
+def observations(
+    evidence: PersonEvidence,
+    rig: Rig,
+    config: VerifyConfig,
+    images: dict[str, NDArray[np.uint8]] | None = None,
+) -> list[ViewObservation]:
     """The observations verification measures against, one per camera that sees the person.
 
     A view takes part when it is visible and has edges. Its distance transform of the edges is
     truncated at ``dt_cap_px`` (at the matching scale); with ``back_weight`` > 0 it also carries the
     foreground contour above the hips (``hip_drop_m`` below the root estimate), subsampled to at most
-    :data:`MAX_CONTOUR_POINTS` points; with colours, the window in normalised RGB.
+    :data:`MAX_CONTOUR_POINTS` points; with the frame's ``images`` (camera name to ``(H, W, 3)`` uint8,
+    for the texture distance), the window in normalised RGB (:func:`normalised_rgb` of the whole image).
     """
     out = []
     for view in evidence.views:
@@ -190,8 +166,8 @@ def observations(evidence: PersonEvidence, rig: Rig, config: VerifyConfig) -> li
             contour = np.stack([rows[above], cols[above]], axis=1).astype(np.int64)
             contour = np.ascontiguousarray(contour[:: max(1, -(-len(contour) // MAX_CONTOUR_POINTS))])
         image = None
-        if view.colour is not None:
-            image = np.ascontiguousarray(np.asarray(view.colour, dtype=np.float32) / max(view.luminance, 1e-6))
+        if images is not None and view.camera in images:
+            image = np.ascontiguousarray(normalised_rgb(images[view.camera])[b0 : b0 + wh, a0 : a0 + ww])
         out.append(
             ViewObservation(
                 camera_index=k,
@@ -216,4 +192,4 @@ def observe(
 ) -> list[ViewObservation]:
     """The observations of one person in one pre-processed frame: :func:`observations` of
     :func:`gather_evidence` (the same path stage 1 and the later stages take)."""
-    return observations(gather_evidence(frame, person, rig, config, images), rig, config)
+    return observations(gather_evidence(frame, person, rig, config), rig, config, images)

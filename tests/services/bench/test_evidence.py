@@ -20,9 +20,12 @@ def test_the_report_accounts_for_every_stored_byte(scene, tiny_library_path):
     doc = report.document
     assert (doc["frames"], doc["person_frames"], seen) == (2, 2, [2])
     b = doc["bytes_per_person_frame"]
-    assert b["payload"] > 0 and b["colour"] > 0 and b["edges_masks"] > 0 and b["arrays"] > 0
-    assert b["colour"] + b["edges_masks"] + b["arrays"] < b["data"]  # the rest is the archive's own headers
-    assert all(v >= 0 for v in doc["ms_per_frame"].values()) and doc["ms_per_frame"]["preprocess"] > 0
+    assert b["payload"] > 0 and b["edges_masks"] > 0 and b["arrays"] > 0
+    assert b["edges_masks"] + b["arrays"] < b["data"]  # the rest is the archive's own headers
+    assert b["colour_png"] > b["edges_masks"]  # what storing the colours would have added
+    ms = doc["ms_per_frame"]
+    assert set(ms) == {"encode", "decode", "read_images", "observations", "preprocess"}
+    assert all(v > 0 for v in ms.values())
     assert report.lines[0] == "1 sequence(s), 2 frames, 2 person-frames"
     with pytest.raises(ValueError, match="needs a library"):
         bench_evidence([scene], resolve_config("s-det"), frames=2)

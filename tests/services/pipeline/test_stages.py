@@ -17,7 +17,7 @@ from services.pipeline.records import FrameObservation, Hypotheses, TrajectorySt
 from services.pipeline.result import build_result
 from services.pipeline.run import run_direct
 from services.pipeline.stages import TrajectoryStage, detect_chunk, trajectory_step
-from services.verify import Measurer, observations, score, verify
+from services.verify import Measurer, normalised_rgb, observations, score, verify
 from tests.helpers.scenes import write_scene
 
 CHEAP = {
@@ -68,10 +68,11 @@ def test_stage_one_gives_a_record_per_frame_with_verified_hypotheses_and_evidenc
                 assert p.evidence is not None and len(p.evidence.views) == 3
                 for v in p.evidence.views:
                     a0, b0, w, h_ = v.window
-                    image = seq.read_frame(v.camera, obs.index)
-                    assert np.array_equal(v.colour, image[b0 : b0 + h_, a0 : a0 + w])
-                    assert v.edges.shape == v.mask.shape == (v.bbox[3], v.bbox[2])
-                    assert v.luminance == pytest.approx(float(image.astype(np.float64).sum(axis=2).mean()), rel=1e-5)
+                    u0, v0, bw, bh = v.bbox
+                    assert v.edges.shape == v.mask.shape == (bh, bw) and v.mask.any() and v.edges.any()
+                    assert a0 <= u0 and b0 <= v0 and a0 + w >= u0 + bw and b0 + h_ >= v0 + bh
+                    cam = seq.rig.cameras[seq.rig.names.index(v.camera)]
+                    assert a0 >= 0 and b0 >= 0 and a0 + w <= cam.width and b0 + h_ <= cam.height
 
 
 def test_observation_records_round_trip_through_their_stored_form(stage1):
@@ -100,15 +101,14 @@ def test_observation_records_round_trip_through_their_stored_form(stage1):
             assert a.hypotheses.stats == b.hypotheses.stats
             assert np.array_equal(a.evidence.position, b.evidence.position)
             for u, v in zip(a.evidence.views, b.evidence.views, strict=True):
-                assert (u.camera, u.bbox, u.window, u.scale, u.visible, u.luminance) == (
+                assert (u.camera, u.bbox, u.window, u.scale, u.visible) == (
                     v.camera,
                     v.bbox,
                     v.window,
                     v.scale,
                     v.visible,
-                    v.luminance,
                 )
-                for name in ("edges", "mask", "colour"):
+                for name in ("edges", "mask"):
                     assert np.array_equal(getattr(u, name), getattr(v, name)), name
 
 
@@ -141,6 +141,20 @@ def test_a_hypothesis_scores_identically_against_the_stored_evidence(scene, conf
                 config.likelihoods,
             )
             assert one[0][0] == pytest.approx(h.log_likelihood[0], rel=1e-12, abs=1e-12)
+
+
+def test_the_colours_for_texture_come_from_the_frame_images(scene, config, stage1):
+    with open_sequence(scene) as seq:
+        obs = stage1[1]
+        images = {c: seq.read_frame(c, obs.index) for c in seq.cameras}
+        for p in obs.people:
+            views = observations(p.evidence, seq.rig, config.verify, images)
+            assert [o.image is not None for o in views] == [True] * len(views) and views
+            for o in views:
+                a0, b0, w, h = o.window
+                expected = normalised_rgb(images[seq.rig.names[o.camera_index]])[b0 : b0 + h, a0 : a0 + w]
+                assert np.array_equal(o.image, expected)
+            assert all(o.image is None for o in observations(p.evidence, seq.rig, config.verify))
 
 
 def test_without_a_library_stage_one_finds_people_only(scene):
