@@ -26,7 +26,7 @@ from services.geometry.distance import distance_transform
 from services.preprocess.results import FramePreprocess
 from services.render.model import silhouette_edges
 from services.verify.config import VerifyConfig
-from services.verify.measures import MAX_CONTOUR_POINTS, ViewObservation, normalised_rgb
+from services.verify.measures import MAX_CONTOUR_POINTS, ViewObservation, image_luminance, normalised_rgb
 
 FloatArray = NDArray[np.float64]
 
@@ -145,6 +145,7 @@ def observations(
     for the texture distance), the window in normalised RGB (:func:`normalised_rgb` of the whole image).
     """
     out = []
+    luminance: dict[str, float] = {}
     for view in evidence.views:
         if not view.visible or not view.edges.any():
             continue
@@ -167,7 +168,10 @@ def observations(
             contour = np.ascontiguousarray(contour[:: max(1, -(-len(contour) // MAX_CONTOUR_POINTS))])
         image = None
         if images is not None and view.camera in images:
-            image = np.ascontiguousarray(normalised_rgb(images[view.camera])[b0 : b0 + wh, a0 : a0 + ww])
+            full = images[view.camera]
+            if view.camera not in luminance:
+                luminance[view.camera] = image_luminance(full)
+            image = np.ascontiguousarray(normalised_rgb(full[b0 : b0 + wh, a0 : a0 + ww], luminance[view.camera]))
         out.append(
             ViewObservation(
                 camera_index=k,

@@ -69,17 +69,28 @@ class ViewObservation:
     contour: NDArray[np.int64] | None = None
 
 
-def normalised_rgb(image: NDArray[np.uint8]) -> NDArray[np.float32]:
+def image_luminance(image: NDArray[np.generic]) -> float:
+    """The mean ``R + G + B`` of an ``(H, W, 3)`` image (exact for integer images: an integer sum)."""
+    a = np.asarray(image)
+    if a.ndim != 3 or a.shape[2] != 3:
+        raise ValueError(f"expected an (H, W, 3) colour image, got shape {a.shape}")
+    if np.issubdtype(a.dtype, np.integer):
+        return float(a.sum(dtype=np.int64)) / float(a.shape[0] * a.shape[1])
+    return float(a.astype(np.float64).sum(axis=2).mean())
+
+
+def normalised_rgb(image: NDArray[np.generic], luminance: float | None = None) -> NDArray[np.float32]:
     """``(H, W, 3)`` RGB (or BGR, the order is kept) divided by the image's mean ``R + G + B`` (section 3.7).
 
     Each channel averages about 1/3 over the image; multiplying every pixel by a constant (a global
-    light change) leaves it unchanged.
+    light change) leaves it unchanged. ``luminance`` (:func:`image_luminance` of the whole image)
+    normalises a crop of an image as the whole image is normalised.
     """
     a = np.asarray(image, dtype=np.float32)
     if a.ndim != 3 or a.shape[2] != 3:
         raise ValueError(f"expected an (H, W, 3) colour image, got shape {a.shape}")
-    luminance = float(a.sum(axis=2).mean())
-    out: NDArray[np.float32] = a / max(luminance, 1e-6)
+    lum = image_luminance(image) if luminance is None else float(luminance)
+    out: NDArray[np.float32] = a / np.float32(max(lum, 1e-6))
     return out
 
 
