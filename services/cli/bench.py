@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from services.bench.report import BenchReport
 from services.cli.errors import CliError
+from services.cli.report import emit
 
 
 def register(sub: Any) -> None:
@@ -39,17 +39,6 @@ def _register_render(bsub: Any) -> None:
     r.add_argument("--seed", type=int, default=0, help="random seed of the poses (default 0)")
     r.add_argument("--json", metavar="FILE", help="also write the figures to FILE as JSON")
     r.set_defaults(handler=_bench_render)
-
-
-def emit(report: BenchReport, json_path: str | None) -> int:
-    """Print a benchmark report's lines and write its document to ``json_path`` if given."""
-    for line in report.lines:
-        print(line)
-    if json_path:
-        from services.io.files import write_json
-
-        write_json(json_path, report.document)
-    return 0
 
 
 def _bench_render(args: argparse.Namespace) -> int:

@@ -9,9 +9,9 @@ import argparse
 import sys
 from typing import Any
 
-from services.cli.bench import emit
 from services.cli.errors import CliError
 from services.cli.options import sequence_paths
+from services.cli.report import emit
 
 
 def register_bench(bsub: Any) -> None:

@@ -10,9 +10,9 @@ import json
 from pathlib import Path
 from typing import Any
 
-from services.cli.bench import emit
 from services.cli.errors import CliError
 from services.cli.options import parse_sets, sequence_paths
+from services.cli.report import emit
 
 
 def register_bench(bsub: Any) -> None:

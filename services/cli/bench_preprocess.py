@@ -9,8 +9,8 @@ import argparse
 import json
 from typing import Any
 
-from services.cli.bench import emit
 from services.cli.errors import CliError
+from services.cli.report import emit
 
 
 def register_bench(bsub: Any) -> None:

@@ -11,8 +11,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from services.cli.bench import emit
 from services.cli.errors import CliError
+from services.cli.report import emit
 
 
 def register_bench(bsub: Any) -> None:

@@ -245,6 +245,11 @@ def _run(args: argparse.Namespace) -> int:
         f"root error {fmt(s['root_mean_error_cm'])} cm, "
         f"{s['seconds_per_triplet']:.3f} s per triplet"
     )
+    if s["person_frames_truth"] is not None:
+        print(
+            f"answered {s['answered']} of {s['person_frames_truth']} true person-frames: {s['missed']} missed "
+            f"({100 * (s['miss_rate'] or 0):.1f} %), {s['false_answers']} false answers"
+        )
     print(f"result written to {args.out}")
     return 0
 

@@ -23,7 +23,7 @@ from services.persistence.db import transaction
 from services.persistence.models import Job, SequenceRecord, utcnow
 from services.pipeline.config import PipelineConfig
 from services.pipeline.frames import sequence_backgrounds
-from services.pipeline.result import build_result
+from services.pipeline.result import summary_of
 from services.pipeline.stages import TrajectoryStage, detect_chunk
 from services.settings import Settings
 
@@ -151,16 +151,17 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
         batch = indices[k : k + RESULT_BATCH_FRAMES]
         with transaction(url) as s:
             observations = repo.observations(s, job_id, batch[0], batch[-1])
-        answers = [a for obs in observations for a in stage.step(obs)]
+        frames = [stage.step(obs) for obs in observations]
         with transaction(url) as s:
-            repo.upsert_answers(s, job_id, answers)
+            repo.upsert_answers(s, job_id, [a for f in frames for a in f.answers])
+            repo.upsert_evaluations(s, job_id, [f.evaluation for f in frames if f.evaluation is not None])
             repo.save_trajectory(s, job_id, stage.state, k + len(batch))
     trajectory_seconds = time.perf_counter() - start
     with transaction(url) as s:
         answers = repo.answers(s, job_id)
         compute = repo.observation_seconds(s, job_id) + sum(a.seconds for a in answers)
         chunk_seconds = sum(c.seconds or 0.0 for c in repo.chunks_of(s, job_id))
-        doc = build_result(answers, indices, config.to_dict(), {}, compute)
+        summary = summary_of(answers, repo.evaluations(s, job_id), len(indices), compute)
         wall = None
         if started is not None:
             # SQLite returns naive datetimes (stored as UTC)
@@ -169,7 +170,7 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
         repo.finish_job(
             s,
             job_id,
-            doc["summary"],
+            summary,
             {"detect_task_seconds": chunk_seconds, "trajectory_seconds": trajectory_seconds, "wall_seconds": wall},
         )
 

@@ -83,7 +83,8 @@ def job_result(session: Session, job_id: int) -> dict[str, Any]:
         "fps": seq.fps,
     }
     indices = repo.observation_indices(session, job_id)
-    return build_result(answers, indices, dict(job.config), sequence, compute, job=describe_job(job))
+    evaluations = repo.evaluations(session, job_id)
+    return build_result(answers, evaluations, indices, dict(job.config), sequence, compute, job=describe_job(job))
 
 
 def wait(

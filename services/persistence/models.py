@@ -144,6 +144,18 @@ class FrameObservationRow(Base):
     seconds: Mapped[float] = mapped_column(Float, default=0.0)
 
 
+class FrameEvaluationRow(Base):
+    """How one frame's answers compare with its ground truth (:class:`services.pipeline.records.FrameEvaluation`)."""
+
+    __tablename__ = "frame_evaluations"
+
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
+    frame_index: Mapped[int] = mapped_column(Integer, primary_key=True)
+    truth: Mapped[int] = mapped_column(Integer)
+    answered: Mapped[int] = mapped_column(Integer)
+    false_answers: Mapped[int] = mapped_column(Integer)
+
+
 class FrameResult(Base):
     """The answer for one person in one frame, on-line and smoothed, with errors against ground truth."""
 

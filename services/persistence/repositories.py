@@ -17,6 +17,7 @@ from sqlalchemy.orm import Session
 from services.io.records import decode_observation, decode_state, encode_observation, encode_state
 from services.persistence.models import (
     ApiToken,
+    FrameEvaluationRow,
     FrameObservationRow,
     FrameResult,
     Job,
@@ -27,7 +28,7 @@ from services.persistence.models import (
     utcnow,
 )
 from services.persistence.storage import StoredSequence
-from services.pipeline.records import FrameObservation, PersonAnswer, Pose3D, TrajectoryState
+from services.pipeline.records import FrameEvaluation, FrameObservation, PersonAnswer, Pose3D, TrajectoryState
 
 
 # -- upserts ----------------------------------------------------------------------------------------
@@ -394,6 +395,36 @@ def answers(session: Session, job_id: int) -> list[PersonAnswer]:
         select(FrameResult).where(FrameResult.job_id == job_id).order_by(FrameResult.frame_index, FrameResult.person_id)
     )
     return [answer_from_row(r) for r in rows]
+
+
+def upsert_evaluations(session: Session, job_id: int, evaluations: list[FrameEvaluation]) -> None:
+    """Store frames' evaluations against ground truth, keyed by job and frame."""
+    rows = [
+        {
+            "job_id": job_id,
+            "frame_index": int(e.frame_index),
+            "truth": int(e.truth),
+            "answered": int(e.answered),
+            "false_answers": int(e.false_answers),
+        }
+        for e in evaluations
+    ]
+    upsert(session, FrameEvaluationRow, rows, ["job_id", "frame_index"])
+
+
+def evaluations(session: Session, job_id: int) -> list[FrameEvaluation] | None:
+    """A job's frame evaluations in frame order; None when it has none (a sequence without ground truth,
+    or a job finished before they were kept)."""
+    rows = list(
+        session.scalars(
+            select(FrameEvaluationRow)
+            .where(FrameEvaluationRow.job_id == job_id)
+            .order_by(FrameEvaluationRow.frame_index)
+        )
+    )
+    if not rows:
+        return None
+    return [FrameEvaluation(r.frame_index, r.truth, r.answered, r.false_answers) for r in rows]
 
 
 def save_trajectory(session: Session, job_id: int, state: TrajectoryState, frames_tracked: int) -> None:

@@ -9,9 +9,14 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from services.pipeline.records import FrameEvaluation
+
+MATCH_DISTANCE_M = 1.0
+"""An answer whose root is farther than this from every true person's answers no one (metres)."""
+
 
 def match_people(
-    estimated: NDArray[np.float64], truth: NDArray[np.float64], max_distance: float = 1.0
+    estimated: NDArray[np.float64], truth: NDArray[np.float64], max_distance: float = MATCH_DISTANCE_M
 ) -> list[tuple[int, int]]:
     """Pair estimated and true people by root position, one to one (the one matching rule of the project).
 
@@ -63,3 +68,33 @@ def summarize(values: Sequence[float | None]) -> tuple[float | None, float | Non
     if v.size == 0:
         return None, None, 0
     return float(v.mean()), float(v.std()), int(v.size)
+
+
+def error_statistics(values: Sequence[float | None]) -> dict[str, float | int | None]:
+    """Mean, standard deviation, median, 90th percentile and the fraction under 10 of the errors that
+    are not None (cm), and their count; None where there are none."""
+    v = np.array([x for x in values if x is not None], dtype=np.float64)
+    if v.size == 0:
+        return {"mean": None, "std": None, "median": None, "p90": None, "under_10": None, "n": 0}
+    return {
+        "mean": float(v.mean()),
+        "std": float(v.std()),
+        "median": float(np.median(v)),
+        "p90": float(np.percentile(v, 90)),
+        "under_10": float(np.mean(v < 10.0)),
+        "n": int(v.size),
+    }
+
+
+def miss_counts(evaluations: Sequence[FrameEvaluation]) -> dict[str, float | int | None]:
+    """Totals over frames: ``person_frames_truth``, ``answered``, ``missed``, ``false_answers`` and the
+    ``miss_rate`` (missed over true person-frames; None without any)."""
+    truth = sum(e.truth for e in evaluations)
+    answered = sum(e.answered for e in evaluations)
+    return {
+        "person_frames_truth": truth,
+        "answered": answered,
+        "missed": truth - answered,
+        "false_answers": sum(e.false_answers for e in evaluations),
+        "miss_rate": (truth - answered) / truth if truth else None,
+    }

@@ -238,6 +238,44 @@ class PersonAnswer:
     seconds: float
 
 
+@dataclass(frozen=True)
+class FrameEvaluation:
+    """How a frame's answers compare with its ground truth (the counts every result reports).
+
+    A true person is *answered* when an answer with a pose is matched to them (roots within
+    :data:`services.pipeline.evaluate.MATCH_DISTANCE_M`); otherwise *missed*: no answer, an answer
+    without a pose, or an answer whose root is farther than that. An answer matched to no true
+    person is a *false answer*.
+
+    Attributes
+    ----------
+    frame_index : int
+    truth : int
+        True people in the frame.
+    answered : int
+    false_answers : int
+    """
+
+    frame_index: int
+    truth: int
+    answered: int
+    false_answers: int
+
+    @property
+    def missed(self) -> int:
+        return self.truth - self.answered
+
+
+@dataclass(frozen=True, eq=False)
+class FrameAnswers:
+    """Stage 2's output for one frame: one answer per person (by track id) and, with ground truth,
+    the frame's evaluation."""
+
+    frame_index: int
+    answers: tuple[PersonAnswer, ...]
+    evaluation: FrameEvaluation | None
+
+
 @dataclass(frozen=True, eq=False)
 class TrajectoryState:
     """What the trajectory stage carries from one frame to the next.

@@ -9,8 +9,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.body.model import JOINT_NAMES, POSE_NAMES
-from services.pipeline.evaluate import summarize
-from services.pipeline.records import PersonAnswer
+from services.pipeline.evaluate import error_statistics, miss_counts
+from services.pipeline.records import FrameEvaluation, PersonAnswer
 
 RESULT_VERSION = 1
 
@@ -23,21 +23,62 @@ def _angles(a: NDArray[np.float64] | None) -> dict[str, float] | None:
     return None if a is None else {n: float(x) for n, x in zip(POSE_NAMES, a, strict=True)}
 
 
+def summary_of(
+    answers: Sequence[PersonAnswer],
+    evaluations: Sequence[FrameEvaluation] | None,
+    n_frames: int,
+    seconds_total: float,
+) -> dict[str, Any]:
+    """The summary of a job's answers: errors with misses counted, and the compute time per triplet.
+
+    ``mean_error_cm`` (and ``std``, ``median``, ``p90``, ``under_10cm``: the fraction under 10 cm) are
+    the Eq. 8 errors over the *answered* true person-frames (those matched to an answer with a pose,
+    roots within 1 m); ``person_frames_truth``, ``answered``, ``missed``, ``false_answers`` and
+    ``miss_rate`` say what the mean leaves out (null without ground truth). ``seconds_per_triplet`` is
+    the compute time per frame (all stages, all cameras), ``seconds_total / n_frames``.
+    """
+    online = error_statistics([a.online.error_cm for a in answers])
+    smoothed = error_statistics([None if a.smoothed is None else a.smoothed.error_cm for a in answers])
+    root = error_statistics([a.root_error_cm for a in answers])
+    counts: dict[str, Any] = (
+        miss_counts(evaluations)
+        if evaluations is not None
+        else dict.fromkeys(("person_frames_truth", "answered", "missed", "false_answers", "miss_rate"))
+    )
+    return {
+        "mean_error_cm": online["mean"],
+        "std_error_cm": online["std"],
+        "median_error_cm": online["median"],
+        "p90_error_cm": online["p90"],
+        "under_10cm": online["under_10"],
+        "evaluated_person_frames": online["n"],
+        **counts,
+        "smoothed_mean_error_cm": smoothed["mean"],
+        "smoothed_std_error_cm": smoothed["std"],
+        "smoothed_median_error_cm": smoothed["median"],
+        "smoothed_p90_error_cm": smoothed["p90"],
+        "root_mean_error_cm": root["mean"],
+        "root_std_error_cm": root["std"],
+        "root_evaluated_person_frames": root["n"],
+        "frames": n_frames,
+        "person_frames": len(answers),
+        "seconds_per_triplet": seconds_total / max(n_frames, 1),
+    }
+
+
 def build_result(
     answers: Sequence[PersonAnswer],
+    evaluations: Sequence[FrameEvaluation] | None,
     indices: Sequence[int],
     config: Mapping[str, Any],
     sequence: Mapping[str, Any],
     seconds_total: float,
     job: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Assemble the result document from the answers (one per person and frame).
-
-    ``summary.mean_error_cm`` / ``std_error_cm`` are the Eq. 8 errors over every person-frame
-    with a pose and ground truth (null when none); ``seconds_per_triplet`` is the compute time
-    per frame (all stages, all cameras), ``seconds_total / len(indices)``.
-    """
+    """Assemble the result document from the answers (one per person and frame) and the frames'
+    evaluations against ground truth (None without ground truth); its summary is :func:`summary_of`."""
     by_frame: dict[int, list[PersonAnswer]] = {int(i): [] for i in indices}
+    evaluated = {e.frame_index: e for e in evaluations or ()}
     for a in answers:
         by_frame.setdefault(int(a.frame_index), []).append(a)
     frames = []
@@ -59,27 +100,21 @@ def build_result(
                     "candidates": int(a.candidate_count),
                 }
             )
-        frames.append({"index": i, "people": people})
-    mean, std, n = summarize([a.online.error_cm for a in answers])
-    rmean, rstd, rn = summarize([a.root_error_cm for a in answers])
-    smean, sstd, _ = summarize([None if a.smoothed is None else a.smoothed.error_cm for a in answers])
+        e = evaluated.get(i)
+        frames.append(
+            {
+                "index": i,
+                "people": people,
+                "truth": None
+                if e is None
+                else {"people": e.truth, "answered": e.answered, "missed": e.missed, "false_answers": e.false_answers},
+            }
+        )
     return {
         "version": RESULT_VERSION,
         "sequence": dict(sequence),
         "config": dict(config),
         "job": None if job is None else dict(job),
-        "summary": {
-            "mean_error_cm": mean,
-            "std_error_cm": std,
-            "evaluated_person_frames": n,
-            "smoothed_mean_error_cm": smean,
-            "smoothed_std_error_cm": sstd,
-            "root_mean_error_cm": rmean,
-            "root_std_error_cm": rstd,
-            "root_evaluated_person_frames": rn,
-            "frames": len(frames),
-            "person_frames": len(answers),
-            "seconds_per_triplet": seconds_total / max(len(indices), 1),
-        },
+        "summary": summary_of(answers, evaluations, len(frames), seconds_total),
         "frames": frames,
     }

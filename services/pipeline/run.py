@@ -33,10 +33,10 @@ def run_direct(
             progress(len(chunk))
     gt = seq.groundtruth
     stage = TrajectoryStage(config, gt.people if gt is not None else None)
-    answers = []
-    for obs in sorted(observations, key=lambda o: o.index):
-        answers.extend(stage.step(obs))
+    frames = [stage.step(obs) for obs in sorted(observations, key=lambda o: o.index)]
+    answers = [a for f in frames for a in f.answers]
+    evaluations = None if gt is None else [f.evaluation for f in frames if f.evaluation is not None]
     seconds = sum(o.seconds for o in observations) + sum(a.seconds for a in answers)
     return build_result(
-        answers, seq.indices, config.to_dict(), {"cameras": seq.cameras, "frames": seq.n_frames}, seconds
+        answers, evaluations, seq.indices, config.to_dict(), {"cameras": seq.cameras, "frames": seq.n_frames}, seconds
     )

@@ -26,6 +26,8 @@ from services.pipeline.config import PipelineConfig
 from services.pipeline.evaluate import match_people
 from services.pipeline.records import (
     Candidates,
+    FrameAnswers,
+    FrameEvaluation,
     FrameObservation,
     Hypotheses,
     PersonAnswer,
@@ -184,7 +186,7 @@ def trajectory_step(
     observation: FrameObservation,
     config: PipelineConfig,
     truth: Mapping[int, NDArray[np.float64]] | None = None,
-) -> tuple[TrajectoryState, list[PersonAnswer]]:
+) -> tuple[TrajectoryState, FrameAnswers]:
     """Stage 2 for one frame: track ids for its people and each person's answer.
 
     Parameters
@@ -195,13 +197,15 @@ def trajectory_step(
         The next frame; frames must come in ascending order.
     config : PipelineConfig
     truth : mapping of true person id to (8, 3) float array, metres, optional
-        The frame's ground-truth joints, for the errors.
+        The frame's ground-truth joints, for the errors and the frame's evaluation; None when the
+        sequence has no ground truth (an empty mapping: a frame without any true person).
 
     Returns
     -------
     state : TrajectoryState
-    answers : list of PersonAnswer
-        One per person, sorted by track id; ``seconds`` is this step's compute time per person.
+    answers : FrameAnswers
+        One answer per person, sorted by track id (``seconds`` is this step's compute time per person),
+        and with ``truth`` the frame's :class:`~services.pipeline.records.FrameEvaluation`.
     """
     index = int(observation.index)
     if state.last_index is not None and index <= state.last_index:
@@ -215,17 +219,25 @@ def trajectory_step(
     answer_roots = np.array(
         [b[1] if b is not None else roots[k] for k, b in enumerate(best)], dtype=np.float64
     ).reshape(-1, 3)
-    truth = dict(truth or {})
-    true_ids = sorted(truth)
-    true_roots = np.array([truth[t][0] for t in true_ids], dtype=np.float64).reshape(-1, 3)
+    truth_of = dict(truth or {})
+    true_ids = sorted(truth_of)
+    true_roots = np.array([truth_of[t][0] for t in true_ids], dtype=np.float64).reshape(-1, 3)
     matched = dict(match_people(answer_roots, true_roots))
+    evaluation = None
+    if truth is not None:
+        evaluation = FrameEvaluation(
+            frame_index=index,
+            truth=len(true_ids),
+            answered=sum(1 for k in matched if best[k] is not None),
+            false_answers=len(people) - len(matched),
+        )
     answers = []
     for k, person in enumerate(people):
         b = best[k]
         joints = None if b is None else np.asarray(forward_kinematics(b[0], b[1])[0], dtype=np.float64)
         root_err = err = None
         if k in matched:
-            truth_joints = truth[true_ids[matched[k]]]
+            truth_joints = truth_of[true_ids[matched[k]]]
             root_err = float(np.linalg.norm(answer_roots[k] - true_roots[matched[k]]) * 100.0)
             if joints is not None:
                 err = float(joint_distance(joints, truth_joints) * 100.0)
@@ -266,7 +278,7 @@ def trajectory_step(
         track_ids=np.asarray(ids, dtype=np.int64),
         track_roots=roots.copy(),
     )
-    return new_state, sorted(answers, key=lambda a: a.person_id)
+    return new_state, FrameAnswers(index, tuple(sorted(answers, key=lambda a: a.person_id)), evaluation)
 
 
 class TrajectoryStage:
@@ -291,8 +303,8 @@ class TrajectoryStage:
         self.groundtruth = groundtruth
         self.state = state if state is not None else TrajectoryState()
 
-    def step(self, observation: FrameObservation) -> list[PersonAnswer]:
-        """The answers of the next frame (one per person, by track id)."""
+    def step(self, observation: FrameObservation) -> FrameAnswers:
+        """The answers of the next frame (one per person, by track id) and its evaluation."""
         truth = self.groundtruth(observation.index) if self.groundtruth is not None else None
-        self.state, answers = trajectory_step(self.state, observation, self.config, truth)
-        return answers
+        self.state, out = trajectory_step(self.state, observation, self.config, truth)
+        return out

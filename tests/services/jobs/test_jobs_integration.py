@@ -46,6 +46,10 @@ def test_two_workers_give_the_direct_result(redis_pg, scene, direct):
     pool = redis_pg.pool_workers()
     assert len(pool) == 2 and {c.worker for c in chunks} <= pool
     assert doc["summary"]["root_evaluated_person_frames"] > 0
+    # two true people in each of the 12 frames, each answered or missed, never dropped
+    s = doc["summary"]
+    assert s["person_frames_truth"] == 2 * FRAMES and s["answered"] + s["missed"] == 2 * FRAMES
+    assert [f["truth"]["people"] for f in doc["frames"]] == [2] * FRAMES
 
 
 def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, scene, tiny_library_path):

@@ -17,6 +17,7 @@ TABLES = {
     "job_chunks",
     "frame_observations",
     "frame_results",
+    "frame_evaluations",
 }
 
 

@@ -13,7 +13,7 @@ from services.io.records import decode_observation, decode_state, encode_observa
 from services.io.sequence import open_sequence
 from services.pipeline.config import LibraryRef, job_chunks, job_config
 from services.pipeline.frames import sequence_backgrounds
-from services.pipeline.records import FrameObservation, Hypotheses, TrajectoryState
+from services.pipeline.records import FrameEvaluation, FrameObservation, Hypotheses, TrajectoryState
 from services.pipeline.result import build_result
 from services.pipeline.run import run_direct
 from services.pipeline.stages import TrajectoryStage, detect_chunk, trajectory_step
@@ -186,8 +186,8 @@ def test_the_trajectory_class_and_the_pure_step_agree(scene, config, stage1):
     stage = TrajectoryStage(config, truth.__getitem__)
     state = TrajectoryState()
     for obs in stage1:
-        state, pure = trajectory_step(state, obs, config, truth[obs.index])
-        wrapped = stage.step(obs)
+        state, out = trajectory_step(state, obs, config, truth[obs.index])
+        pure, wrapped = out.answers, stage.step(obs).answers
         assert [(a.person_id, a.online.error_cm, a.log_likelihood) for a in pure] == [
             (a.person_id, a.online.error_cm, a.log_likelihood) for a in wrapped
         ]
@@ -198,7 +198,7 @@ def test_the_trajectory_class_and_the_pure_step_agree(scene, config, stage1):
 def test_stage_two_answers_with_the_best_verified_hypothesis_and_keeps_ids(scene, config, stage1):
     truth = _truth(scene)
     stage = TrajectoryStage(config, truth.__getitem__)
-    answers = [stage.step(o) for o in stage1]
+    answers = [stage.step(o).answers for o in stage1]
     assert all([a.person_id for a in frame] == [0, 1] for frame in answers)
     for obs, frame in zip(stage1, answers, strict=True):
         for a in frame:
@@ -215,11 +215,11 @@ def test_stage_two_answers_with_the_best_verified_hypothesis_and_keeps_ids(scene
 def test_stage_two_resumes_from_a_stored_state_with_the_same_answers(scene, config, stage1):
     truth = _truth(scene)
     whole = TrajectoryStage(config, truth.__getitem__)
-    expected = [a for o in stage1 for a in whole.step(o)]
+    expected = [a for o in stage1 for a in whole.step(o).answers]
     first = TrajectoryStage(config, truth.__getitem__)
-    got = [a for o in stage1[:2] for a in first.step(o)]
+    got = [a for o in stage1[:2] for a in first.step(o).answers]
     resumed = TrajectoryStage(config, truth.__getitem__, decode_state(encode_state(first.state)))
-    got += [a for o in stage1[2:] for a in resumed.step(o)]
+    got += [a for o in stage1[2:] for a in resumed.step(o).answers]
     assert [(a.frame_index, a.person_id, a.online.error_cm) for a in got] == [
         (a.frame_index, a.person_id, a.online.error_cm) for a in expected
     ]
@@ -237,11 +237,22 @@ def test_stage_two_refuses_frames_out_of_order(config, stage1):
 def test_the_result_document_summarises_the_answers(scene, config, stage1):
     truth = _truth(scene)
     stage = TrajectoryStage(config, truth.__getitem__)
-    answers = [a for o in stage1 for a in stage.step(o)]
-    doc = build_result(answers, [*range(4), 4], config.to_dict(), {"frames": 5}, seconds_total=2.5)
+    frames = [stage.step(o) for o in stage1]
+    answers = [a for f in frames for a in f.answers]
+    evaluations = [f.evaluation for f in frames]
+    assert all((e.truth, e.answered, e.false_answers) == (2, 2, 0) for e in evaluations)
+    # a frame with one true person more than answers (missed) and one answer too many (false) elsewhere
+    evaluations.append(FrameEvaluation(4, truth=1, answered=0, false_answers=0))
+    doc = build_result(answers, evaluations, [*range(4), 4], config.to_dict(), {"frames": 5}, seconds_total=2.5)
     errors = [a.online.error_cm for a in answers]
     s = doc["summary"]
     assert s["mean_error_cm"] == pytest.approx(np.mean(errors)) and s["std_error_cm"] == pytest.approx(np.std(errors))
+    assert s["median_error_cm"] == pytest.approx(np.median(errors))
+    assert s["p90_error_cm"] == pytest.approx(np.percentile(errors, 90))
+    assert s["under_10cm"] == pytest.approx(np.mean(np.array(errors) < 10))
+    assert (s["person_frames_truth"], s["answered"], s["missed"], s["false_answers"]) == (9, 8, 1, 0)
+    assert s["miss_rate"] == pytest.approx(1 / 9)
+    assert doc["frames"][4]["truth"] == {"people": 1, "answered": 0, "missed": 1, "false_answers": 0}
     assert s["evaluated_person_frames"] == 8 and s["person_frames"] == 8 and s["frames"] == 5
     assert s["seconds_per_triplet"] == pytest.approx(0.5) and s["smoothed_mean_error_cm"] is None
     assert [f["index"] for f in doc["frames"]] == list(range(5)) and doc["frames"][4]["people"] == []
@@ -262,8 +273,22 @@ def test_the_result_document_summarises_the_answers(scene, config, stage1):
 def test_run_direct_is_stage_one_then_stage_two(scene, config, stage1, tiny_library_path):
     truth = _truth(scene)
     stage = TrajectoryStage(config, truth.__getitem__)
-    answers = [a for o in stage1 for a in stage.step(o)]
+    answers = [a for o in stage1 for a in stage.step(o).answers]
     with open_sequence(scene) as seq:
         doc = run_direct(seq, config, library=load_library(tiny_library_path))
     people = [p for f in doc["frames"][:4] for p in f["people"]]
     assert [p["error_cm"] for p in people] == [a.online.error_cm for a in answers]
+
+
+def test_misses_and_false_answers_are_counted_not_dropped(config, stage1):
+    """A true person far from every answer is missed; an answer far from every true person is false."""
+    obs = stage1[0]
+    far = {0: np.tile([5.0, 5.0, 1.0], (8, 1))}
+    _, out = trajectory_step(TrajectoryState(), obs, config, far)
+    assert (out.evaluation.truth, out.evaluation.answered, out.evaluation.missed) == (1, 0, 1)
+    assert out.evaluation.false_answers == len(obs.people) == 2
+    assert all(a.online.error_cm is None for a in out.answers)
+    _, out = trajectory_step(TrajectoryState(), obs, config, {})
+    assert (out.evaluation.truth, out.evaluation.missed, out.evaluation.false_answers) == (0, 0, 2)
+    _, out = trajectory_step(TrajectoryState(), obs, config, None)
+    assert out.evaluation is None
