@@ -1,6 +1,6 @@
 """Throughput of the job pipeline with 1, 2, ... worker processes (``posetrellis bench scale``).
 
-The ``s-det`` job on one sequence runs directly (no queue), then through the job pipeline once per
+The ``single`` job on one sequence runs directly (no queue), then through the job pipeline once per
 number of local worker processes; the measured task times feed a model of many workers
 (:mod:`services.jobs.simulate`: first-come first-served chunks, then the serial trajectory stage).
 """
@@ -36,7 +36,7 @@ def bench_scale(
     chunk_size: int = 25,
     batch: int = 12,
 ) -> BenchReport:
-    """Measure the ``s-det`` job's wall time directly and with each number of worker processes, and model more.
+    """Measure the ``single`` job's wall time directly and with each number of worker processes, and model more.
 
     Parameters
     ----------
@@ -98,7 +98,7 @@ def _measure(
     from services.pipeline.config import job_config
     from services.pipeline.run import run_direct
 
-    config = job_config("s-det", chunk_size=chunk_size)
+    config = job_config("single", chunk_size=chunk_size)
     settings.ensure_home()
     upgrade_database(settings.database_url)
     app = client(settings)

@@ -1,7 +1,7 @@
 """Single-frame recovery after multi-view verification, detections only (``posetrellis bench verify``).
 
 Per person-frame of the data (pre-processing, hypothesis generation and verification exactly as the
-pipeline's ``s-det`` runs them; detections matched to the truth by
+pipeline's ``single`` runs them; detections matched to the truth by
 :func:`services.pipeline.evaluate.match_people`):
 
 * the top-1 error (Eq. 8, cm) before verification (the best single-view matching score), after
@@ -80,7 +80,7 @@ def bench_verify(
     fit = read_likelihoods(likelihoods) if likelihoods else read_likelihoods()
     # the job's configuration, built as every job's is (the fit's clustering threshold unless overridden)
     config = job_config(
-        "s-det",
+        "single",
         {"verify": dict(overrides or {})},
         library=LibraryRef(str(library), lib.content_hash),
         likelihoods=fit,

@@ -43,7 +43,7 @@ def _bench(args: argparse.Namespace) -> int:
     if args.frames < 1:
         raise CliError(f"--frames must be at least 1, got {args.frames}")
     paths = sequence_paths(args.data)
-    config = resolve_config("s-det", chunk_size=args.chunk_size, library=args.library)
+    config = resolve_config("single", chunk_size=args.chunk_size, library=args.library)
     bar = tqdm(
         total=len(paths) * args.frames,
         desc="bench evidence",

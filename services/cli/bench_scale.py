@@ -20,7 +20,7 @@ def register_bench(bsub: Any) -> None:
         "scale",
         help="job throughput with 1 and 2 worker processes, queue overhead, and a model of many workers",
         description=(
-            "Run the s-det job on one sequence: directly (no queue), then through the job pipeline with each "
+            "Run the single-frame job on one sequence: directly (no queue), then through the job pipeline with each "
             "number of local worker processes in --workers, and print triplets per second, parallel efficiency, "
             "the queue's overhead per frame and per task, and the wall time the measured task times predict for "
             "many workers (first-come first-served chunks, then the serial trajectory stage). Uses the configured "

@@ -26,7 +26,19 @@ def register(sub: Any) -> None:
         ),
     )
     r.add_argument("sequence", metavar="SEQUENCE", help="sequence directory or .zip / .tar.gz of one")
-    r.add_argument("--config", required=True, choices=["s-det", "s-det-pred", "st-det-pred", "papf"])
+    r.add_argument(
+        "--config",
+        required=True,
+        choices=["single", "s-det", "s-det-pred", "st-det-pred", "papf"],
+        help="single: the best verified detection per frame; s-det: the List Viterbi's best trajectory over the "
+        "detections; s-det-pred: with predictions fed back (both need --library); st-det-pred (texture) and papf "
+        "(the particle-filter baseline) are refused until their stages exist",
+    )
+    r.add_argument(
+        "--motion",
+        metavar="FILE",
+        help="fitted motion model (posetrellis fit motion) for s-det and s-det-pred; default the packaged fit",
+    )
     r.add_argument("--out", required=True, metavar="RESULT.json", help="where to write the result document")
     r.add_argument(
         "--workers", type=int, default=os.cpu_count() or 1, help="local worker processes (0: use running workers)"
@@ -191,6 +203,7 @@ def _run(args: argparse.Namespace) -> int:
             chunk_size=args.chunk_size,
             library=args.library,
             likelihoods=args.likelihoods,
+            motion=args.motion,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from services.io.likelihoods import read_likelihoods
+from services.temporal.motion import load_motion_model
 from services.pipeline.config import LibraryRef, PipelineConfig, job_config
 
 
@@ -38,8 +39,9 @@ def resolve_config(
     chunk_size: int | None = None,
     library: str | os.PathLike[str] | None = None,
     likelihoods: str | os.PathLike[str] | None = None,
+    motion: str | os.PathLike[str] | None = None,
 ) -> PipelineConfig:
-    """:func:`~services.pipeline.config.job_config` with the library and likelihoods read from their files.
+    """:func:`~services.pipeline.config.job_config` with the library, likelihoods and motion model read from their files.
 
     Raises
     ------
@@ -55,6 +57,7 @@ def resolve_config(
         chunk_size=chunk_size,
         library=None if library is None else library_ref(library),
         likelihoods=None if likelihoods is None else read_likelihoods(likelihoods),
+        motion=None if motion is None else load_motion_model(motion),
     )
     config.check_available()
     return config

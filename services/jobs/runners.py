@@ -24,7 +24,8 @@ from services.persistence.models import Job, SequenceRecord, utcnow
 from services.pipeline.config import PipelineConfig
 from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.result import summary_of
-from services.pipeline.stages import TrajectoryStage, detect_chunk
+from services.pipeline.stages import detect_chunk
+from services.pipeline.temporal import stage_two
 from services.settings import Settings
 
 RESULT_BATCH_FRAMES = 5
@@ -145,16 +146,25 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
     if missing:
         raise JobFailed(f"stage 1 left frames without observations: {missing[:10]}")
     gt = seq.groundtruth
-    stage = TrajectoryStage(config, gt.people if gt is not None else None, state)
+    try:
+        stage = stage_two(config, seq.rig, gt.people if gt is not None else None, state)
+    except ValueError as exc:
+        raise JobFailed(str(exc)) from exc
     start = time.perf_counter()
     for k in range(done, len(indices), RESULT_BATCH_FRAMES):
         batch = indices[k : k + RESULT_BATCH_FRAMES]
         with transaction(url) as s:
             observations = repo.observations(s, job_id, batch[0], batch[-1])
-        frames = [stage.step(obs) for obs in observations]
+        steps = [stage.step(obs) for obs in observations]
+        last = k + len(batch) >= len(indices)
+        # on-line answers first, then the earlier frames' smoothed ones (a later row replaces an earlier one)
+        written = [a for st in steps for a in st.frame.answers] + [a for st in steps for a in st.smoothed]
+        if last:
+            written += list(stage.finish())
+        written = list({(a.frame_index, a.person_id): a for a in written}.values())
         with transaction(url) as s:
-            repo.upsert_answers(s, job_id, [a for f in frames for a in f.answers])
-            repo.upsert_evaluations(s, job_id, [f.evaluation for f in frames if f.evaluation is not None])
+            repo.upsert_answers(s, job_id, written)
+            repo.upsert_evaluations(s, job_id, [st.frame.evaluation for st in steps if st.frame.evaluation is not None])
             repo.save_trajectory(s, job_id, stage.state, k + len(batch))
     trajectory_seconds = time.perf_counter() - start
     with transaction(url) as s:

@@ -108,6 +108,9 @@ class Job(Base):
     trajectory_state: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     """The trajectory stage's checkpoint (:func:`services.io.records.encode_state`) after ``frames_tracked``
     frames, committed with their results: a redelivered trajectory task resumes there."""
+    trajectory_blob: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    """The temporal configurations' checkpoint (:func:`services.io.temporal.encode_temporal_state`), written
+    with ``trajectory_state`` (then null) after ``frames_tracked`` frames."""
 
 
 class JobChunk(Base):

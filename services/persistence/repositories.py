@@ -15,6 +15,7 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from services.io.records import decode_observation, decode_state, encode_observation, encode_state
+from services.io.temporal import decode_temporal_state, encode_temporal_state
 from services.persistence.models import (
     ApiToken,
     FrameEvaluationRow,
@@ -28,7 +29,14 @@ from services.persistence.models import (
     utcnow,
 )
 from services.persistence.storage import StoredSequence
-from services.pipeline.records import FrameEvaluation, FrameObservation, PersonAnswer, Pose3D, TrajectoryState
+from services.pipeline.records import (
+    FrameEvaluation,
+    FrameObservation,
+    PersonAnswer,
+    Pose3D,
+    TemporalState,
+    TrajectoryState,
+)
 
 
 # -- upserts ----------------------------------------------------------------------------------------
@@ -427,17 +435,23 @@ def evaluations(session: Session, job_id: int) -> list[FrameEvaluation] | None:
     return [FrameEvaluation(r.frame_index, r.truth, r.answered, r.false_answers) for r in rows]
 
 
-def save_trajectory(session: Session, job_id: int, state: TrajectoryState, frames_tracked: int) -> None:
+def save_trajectory(
+    session: Session, job_id: int, state: TrajectoryState | TemporalState, frames_tracked: int
+) -> None:
     """Checkpoint the trajectory stage (with the heartbeat) after ``frames_tracked`` frames."""
+    if isinstance(state, TemporalState):
+        values: dict[str, Any] = {"trajectory_state": None, "trajectory_blob": encode_temporal_state(state)}
+    else:
+        values = {"trajectory_state": encode_state(state), "trajectory_blob": None}
     session.execute(
-        update(Job)
-        .where(Job.id == job_id)
-        .values(trajectory_state=encode_state(state), frames_tracked=frames_tracked, heartbeat_at=utcnow())
+        update(Job).where(Job.id == job_id).values(**values, frames_tracked=frames_tracked, heartbeat_at=utcnow())
     )
 
 
-def trajectory_checkpoint(job: Job) -> tuple[TrajectoryState, int]:
-    """Where a job's trajectory stage stands: its state and the number of frames behind it."""
+def trajectory_checkpoint(job: Job) -> tuple[TrajectoryState | TemporalState | None, int]:
+    """Where a job's trajectory stage stands: its state (None before the first frame) and the frames behind it."""
+    if job.trajectory_blob is not None:
+        return decode_temporal_state(job.trajectory_blob), int(job.frames_tracked)
     if job.trajectory_state is None:
-        return TrajectoryState(), 0
+        return None, 0
     return decode_state(job.trajectory_state), int(job.frames_tracked)

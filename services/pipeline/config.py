@@ -1,11 +1,14 @@
 """Estimation configurations: every compute parameter, typed, stored with each job's result.
 
-The four configurations of the paper's Table 1 are named here:
+The configurations of the paper's Table 1 are named here:
 
+``single``
+    single-frame recovery: the best verified detection per person and frame, no temporal integration
+    (the baseline row; results stored before the temporal stage under the name ``s-det`` read back as this);
 ``s-det``
-    single-frame recovery: detections only, the best verified hypothesis per person and frame;
+    the paper's "S, det. only": the List Viterbi's best trajectory over the detections, shape only;
 ``s-det-pred``
-    detections plus predictions from the trajectories (shape only);
+    the same with predictions fed back into verification (Eq. 11);
 ``st-det-pred``
     detections plus predictions, shape and texture;
 ``papf``
@@ -25,20 +28,26 @@ from services.hypotheses.config import HypothesisConfig
 from services.io.likelihoods import read_likelihoods
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
+from services.temporal.config import TemporalConfig
+from services.temporal.motion import MotionModel, load_motion_model
 from services.validation import ConfigError, check_fields, from_mapping, need, to_mapping
 from services.verify.config import VerifyConfig
 from services.verify.likelihood import Likelihoods
 
-CONFIG_NAMES: tuple[str, ...] = ("s-det", "s-det-pred", "st-det-pred", "papf")
+CONFIG_NAMES: tuple[str, ...] = ("single", "s-det", "s-det-pred", "st-det-pred", "papf")
 
-AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "verify", "track")
+TEMPORAL_NAMES: tuple[str, ...] = ("s-det", "s-det-pred", "st-det-pred")
+"""The configurations whose stage 2 is the List Viterbi (they need a library and the motion model)."""
+
+AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "verify", "track", "temporal", "predictions")
 """Pipeline stages implemented so far, in order; later stages (temporal, texture) plug in
 between without changing the task graph. ``hypotheses`` and ``verify`` run when a library is configured."""
 
 _NEEDS: dict[str, tuple[str, ...]] = {
-    "s-det": ("preprocess", "hypotheses", "verify", "track"),
-    "s-det-pred": ("preprocess", "hypotheses", "verify", "temporal"),
-    "st-det-pred": ("preprocess", "hypotheses", "verify", "temporal", "texture"),
+    "single": ("preprocess", "hypotheses", "verify", "track"),
+    "s-det": ("preprocess", "hypotheses", "verify", "temporal"),
+    "s-det-pred": ("preprocess", "hypotheses", "verify", "temporal", "predictions"),
+    "st-det-pred": ("preprocess", "hypotheses", "verify", "temporal", "predictions", "texture"),
     "papf": ("preprocess", "papf"),
 }
 
@@ -91,7 +100,7 @@ class PipelineConfig:
 
     _config_prefix: ClassVar[str] = ""
 
-    name: str = "s-det"
+    name: str = "single"
     seed: int = 0
     preprocess: PreprocessConfig = field(default_factory=PreprocessConfig)
     track: TrackConfig = field(default_factory=TrackConfig)
@@ -106,6 +115,10 @@ class PipelineConfig:
     likelihoods: Likelihoods = field(default_factory=read_likelihoods)
     """The fitted likelihoods (``posetrellis fit likelihoods``); default the packaged fit.
     Stored in full with the result."""
+    temporal: TemporalConfig = field(default_factory=TemporalConfig)
+    """The List Viterbi and the predictions (used by the temporal configurations)."""
+    motion: MotionModel = field(default_factory=load_motion_model)
+    """The motion model (``posetrellis fit motion``, Eq. 10); default the packaged fit, stored in full."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -146,19 +159,36 @@ class PipelineConfig:
             if s in AVAILABLE_STAGES and (s not in ("hypotheses", "verify") or self.library is not None)
         )
 
+    @property
+    def temporal_stage(self) -> bool:
+        """Whether stage 2 is the List Viterbi (the temporal configurations)."""
+        return "temporal" in _NEEDS[self.name]
+
+    @property
+    def predicts(self) -> bool:
+        """Whether predictions are fed back into verification (the ``-pred`` configurations)."""
+        return "predictions" in _NEEDS[self.name] and self.temporal.predictions > 0
+
     def check_available(self) -> None:
-        """Raise ``ValueError`` if this configuration needs stages that do not exist yet."""
+        """Raise ``ValueError`` if this configuration needs stages that do not exist yet, or a library it lacks."""
         missing = [s for s in _NEEDS[self.name] if s not in AVAILABLE_STAGES]
         if missing:
+            ready = ", ".join(n for n in CONFIG_NAMES if all(s in AVAILABLE_STAGES for s in _NEEDS[n]))
             raise ValueError(
                 f"configuration {self.name!r} needs the {', '.join(missing)} stage(s), which are not available yet; "
-                f"available now: s-det (stages: {', '.join(_NEEDS['s-det'])})"
+                f"available now: {ready}"
+            )
+        if self.temporal_stage and self.library is None:
+            raise ValueError(
+                f"configuration {self.name!r} chooses among verified hypotheses over time and needs an exemplar "
+                "library (--library; build one with `posetrellis library build`)"
             )
 
     def to_dict(self) -> dict[str, Any]:
         """The stored form: every parameter, the fitted likelihoods in full, and (for readers) the stages run."""
         d = to_mapping(self)
         d["likelihoods"] = self.likelihoods.to_dict()
+        d["motion"] = self.motion.to_dict()
         d["stages"] = list(self.stages)
         return d
 
@@ -167,11 +197,15 @@ class PipelineConfig:
         """Rebuild a stored configuration (:meth:`to_dict`); ``stages`` is derived and ignored.
 
         Documents written before the chunk size had one field carry a top-level ``chunk_size`` equal to
-        ``preprocess.chunk_frames``; it is accepted when it agrees.
+        ``preprocess.chunk_frames``; it is accepted when it agrees. Documents written before the
+        temporal stage (no ``temporal`` group) named the single-frame configuration ``s-det``; they
+        read back as ``single``, which is what they computed.
         """
         if not isinstance(d, Mapping):
             raise ConfigError(f"a configuration must be a JSON object, got {type(d).__name__}")
         doc = {k: v for k, v in d.items() if k not in ("stages", "chunk_size")}
+        if "temporal" not in d and d.get("name") == "s-det":
+            doc["name"] = "single"
         if "chunk_size" in d:
             pre = dict(doc.get("preprocess") or {})
             if pre.setdefault("chunk_frames", d["chunk_size"]) != d["chunk_size"]:
@@ -179,10 +213,12 @@ class PipelineConfig:
                     f"chunk_size ({d['chunk_size']!r}) disagrees with preprocess.chunk_frames ({pre['chunk_frames']!r})"
                 )
             doc["preprocess"] = pre
-        return from_mapping(cls, doc, converters={"likelihoods": Likelihoods.from_dict})
+        return from_mapping(
+            cls, doc, converters={"likelihoods": Likelihoods.from_dict, "motion": MotionModel.from_dict}
+        )
 
 
-OVERRIDABLE: tuple[str, ...] = ("preprocess", "track", "hypotheses", "keep_candidates", "verify")
+OVERRIDABLE: tuple[str, ...] = ("preprocess", "track", "hypotheses", "keep_candidates", "verify", "temporal")
 """Top-level keys of a configuration that :func:`job_config` overrides may set (nested objects merge)."""
 
 
@@ -199,13 +235,14 @@ def _merge(base: Mapping[str, Any], over: Mapping[str, Any], where: str) -> dict
 
 
 def job_config(
-    name: str = "s-det",
+    name: str = "single",
     overrides: Mapping[str, Any] | None = None,
     *,
     seed: int | None = None,
     chunk_size: int | None = None,
     library: LibraryRef | None = None,
     likelihoods: Likelihoods | None = None,
+    motion: MotionModel | None = None,
 ) -> PipelineConfig:
     """A job's full configuration from the defaults plus overrides: the one way every caller builds it.
 
@@ -238,7 +275,7 @@ def job_config(
         raise ConfigError(
             f"unknown configuration parameter(s): {', '.join(unknown)}; overrides may set {', '.join(OVERRIDABLE)}"
         )
-    for key in ("preprocess", "track", "hypotheses", "verify"):
+    for key in ("preprocess", "track", "hypotheses", "verify", "temporal"):
         if key in over and not isinstance(over[key], Mapping):
             raise ConfigError(f"{key} must be an object of parameters, got {over[key]!r}")
     if chunk_size is not None:
@@ -252,11 +289,15 @@ def job_config(
         over = _merge(over, {"hypotheses": {"preprocess_pixels_per_metre": ppm}}, "")
     doc: dict[str, Any] = _merge({"name": name}, over, "")
     doc["likelihoods"] = lik
+    doc["motion"] = motion if motion is not None else load_motion_model()
+    if name in TEMPORAL_NAMES and "keep" not in over.get("verify", {}):
+        # the trellis holds every verified hypothesis, not only the few a single-frame answer needs
+        doc["verify"] = _merge(doc.get("verify", {}), {"keep": int(doc.get("verify", {}).get("max_hypotheses", 300))}, "verify.")
     if seed is not None:
         doc["seed"] = seed
     if library is not None:
         doc["library"], doc["library_hash"] = library.path, library.content_hash
-    return from_mapping(PipelineConfig, doc, converters={"likelihoods": lambda v: v})
+    return from_mapping(PipelineConfig, doc, converters={"likelihoods": lambda v: v, "motion": lambda v: v})
 
 
 def job_chunks(indices: Sequence[int], config: PipelineConfig) -> list[list[int]]:

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from services.temporal.sampling import PredictionCounts
+from services.temporal.trellis import TrackWindow
 from services.verify.evidence import PersonEvidence
 from services.verify.verify import Verified
 
@@ -300,3 +302,32 @@ class TrajectoryState:
     def live(self) -> dict[int, FloatArray]:
         """The live tracks as ``{track id: (3,) root}``."""
         return {int(i): self.track_roots[k] for k, i in enumerate(self.track_ids)}
+
+
+@dataclass(frozen=True, eq=False)
+class Pending:
+    """An on-line answer waiting for its smoothed pose, with the true joints it was matched to (or None)."""
+
+    answer: PersonAnswer
+    truth: FloatArray | None
+
+
+@dataclass(frozen=True, eq=False)
+class Track:
+    """One person over time: the last root found, the frame it was found in, the trellis, pending answers."""
+
+    id: int
+    root: FloatArray
+    last_seen: int
+    window: TrackWindow | None
+    pending: tuple[Pending, ...] = ()
+
+
+@dataclass(frozen=True, eq=False)
+class TemporalState:
+    """What the temporal stage carries from one frame to the next (its checkpoint)."""
+
+    last_index: int | None = None
+    next_id: int = 0
+    tracks: tuple[Track, ...] = ()
+    predictions: PredictionCounts = field(default_factory=PredictionCounts)

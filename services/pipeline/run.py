@@ -11,7 +11,8 @@ from services.pipeline.config import PipelineConfig, job_chunks
 from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.records import FrameObservation
 from services.pipeline.result import build_result
-from services.pipeline.stages import TrajectoryStage, detect_chunk
+from services.pipeline.stages import detect_chunk
+from services.pipeline.temporal import stage_two, with_smoothed
 
 
 def run_direct(
@@ -32,9 +33,11 @@ def run_direct(
         if progress is not None:
             progress(len(chunk))
     gt = seq.groundtruth
-    stage = TrajectoryStage(config, gt.people if gt is not None else None)
-    frames = [stage.step(obs) for obs in sorted(observations, key=lambda o: o.index)]
-    answers = [a for f in frames for a in f.answers]
+    stage = stage_two(config, seq.rig, gt.people if gt is not None else None)
+    steps = [stage.step(obs) for obs in sorted(observations, key=lambda o: o.index)]
+    smoothed = [a for st in steps for a in st.smoothed] + list(stage.finish())
+    frames = [st.frame for st in steps]
+    answers = with_smoothed([a for f in frames for a in f.answers], smoothed)
     evaluations = None if gt is None else [f.evaluation for f in frames if f.evaluation is not None]
     seconds = sum(o.seconds for o in observations) + sum(a.seconds for a in answers)
     return build_result(

@@ -7,7 +7,7 @@ of the detections, and the image evidence that later stages verify against. Its 
 
 Stage 2 (:func:`trajectory_step`, and :class:`TrajectoryStage` over it) runs once per sequence,
 in frame order: it associates people across frames (track ids) and selects each person's answer
-per frame (for ``s-det``, the best verified hypothesis; the List Viterbi window slots in here),
+per frame (for ``single``, the best verified hypothesis; the temporal configurations have their own stage 2 in :mod:`services.pipeline.temporal`),
 emitting :class:`~services.pipeline.records.PersonAnswer` records as it goes.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -181,13 +182,109 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if np.isfinite(x) else None
 
 
+@dataclass(frozen=True, eq=False)
+class Choice:
+    """The pose chosen as a person's answer in a frame (by stage 2), with its verification score."""
+
+    pose: NDArray[np.float64]
+    root: NDArray[np.float64]
+    log_likelihood: float | None
+    predicted: bool = False
+
+
+def smoothed_pose(
+    pose: NDArray[np.float64], root: NDArray[np.float64], truth: NDArray[np.float64] | None
+) -> Pose3D:
+    """A pose as an answer: its joints, and its Eq. 8 error (cm) against ``truth (8, 3)`` when given."""
+    joints = np.asarray(forward_kinematics(pose, root)[0], dtype=np.float64)
+    err = None if truth is None else float(joint_distance(joints, truth) * 100.0)
+    return Pose3D(
+        root=np.asarray(root, dtype=np.float64).copy(),
+        angles=np.asarray(pose, dtype=np.float64).copy(),
+        joints=joints,
+        error_cm=err,
+    )
+
+
+def answer_frame(
+    index: int,
+    person_ids: Sequence[int],
+    choices: Sequence[Choice | None],
+    detected_roots: NDArray[np.float64],
+    candidate_counts: Sequence[int],
+    truth: Mapping[int, NDArray[np.float64]] | None,
+) -> tuple[list[PersonAnswer], FrameEvaluation | None, list[NDArray[np.float64] | None]]:
+    """One frame's answers from each person's chosen pose, matched to the ground truth.
+
+    Parameters
+    ----------
+    index : int
+    person_ids : sequence of int
+        Track id of each person of the frame.
+    choices : sequence of Choice or None
+        Each person's chosen pose (None: no pose; the answer is the detection's root only).
+    detected_roots : (P, 3) float array, metres
+        The pre-processing's root of each person (the answer's root without a pose).
+    candidate_counts : sequence of int
+    truth : mapping of true person id to (8, 3) float array, metres, or None
+        The frame's ground truth; None without ground truth.
+
+    Returns
+    -------
+    answers : list of PersonAnswer
+        In the people's order; ``seconds`` is 0 (the caller sets it).
+    evaluation : FrameEvaluation or None
+        None without ground truth.
+    matched : list of (8, 3) float array or None
+        The true joints each person was matched to.
+    """
+    answer_roots = np.array(
+        [c.root if c is not None else detected_roots[k] for k, c in enumerate(choices)], dtype=np.float64
+    ).reshape(-1, 3)
+    truth_of = dict(truth or {})
+    true_ids = sorted(truth_of)
+    true_roots = np.array([truth_of[t][0] for t in true_ids], dtype=np.float64).reshape(-1, 3)
+    pairs = dict(match_people(answer_roots, true_roots))
+    evaluation = None
+    if truth is not None:
+        evaluation = FrameEvaluation(
+            frame_index=index,
+            truth=len(true_ids),
+            answered=sum(1 for k in pairs if choices[k] is not None),
+            false_answers=len(choices) - len(pairs),
+        )
+    answers, matched = [], []
+    for k, c in enumerate(choices):
+        t = truth_of[true_ids[pairs[k]]] if k in pairs else None
+        matched.append(t)
+        root_err = None if t is None else float(np.linalg.norm(answer_roots[k] - true_roots[pairs[k]]) * 100.0)
+        online = (
+            Pose3D(root=answer_roots[k].copy(), angles=None, joints=None, error_cm=None)
+            if c is None
+            else smoothed_pose(c.pose, c.root, t)
+        )
+        answers.append(
+            PersonAnswer(
+                frame_index=index,
+                person_id=int(person_ids[k]),
+                online=online,
+                smoothed=None,
+                root_error_cm=root_err,
+                log_likelihood=None if c is None or c.log_likelihood is None else _finite_or_none(c.log_likelihood),
+                candidate_count=int(candidate_counts[k]),
+                seconds=0.0,
+            )
+        )
+    return answers, evaluation, matched
+
+
 def trajectory_step(
     state: TrajectoryState,
     observation: FrameObservation,
     config: PipelineConfig,
     truth: Mapping[int, NDArray[np.float64]] | None = None,
 ) -> tuple[TrajectoryState, FrameAnswers]:
-    """Stage 2 for one frame: track ids for its people and each person's answer.
+    """Stage 2 of ``single`` for one frame: track ids for its people and each one's best verified hypothesis.
 
     Parameters
     ----------
@@ -214,64 +311,17 @@ def trajectory_step(
     people = observation.people
     roots = np.array([p.position for p in people], dtype=np.float64).reshape(-1, 3)
     ids, next_id = associate(state.live(), roots, state.next_id, config.track.max_step_m)
-    # s-det: each person's best verified hypothesis
-    best = [(p.hypotheses.poses[0], p.hypotheses.roots[0]) if len(p.hypotheses) else None for p in people]
-    answer_roots = np.array(
-        [b[1] if b is not None else roots[k] for k, b in enumerate(best)], dtype=np.float64
-    ).reshape(-1, 3)
-    truth_of = dict(truth or {})
-    true_ids = sorted(truth_of)
-    true_roots = np.array([truth_of[t][0] for t in true_ids], dtype=np.float64).reshape(-1, 3)
-    matched = dict(match_people(answer_roots, true_roots))
-    evaluation = None
-    if truth is not None:
-        evaluation = FrameEvaluation(
-            frame_index=index,
-            truth=len(true_ids),
-            answered=sum(1 for k in matched if best[k] is not None),
-            false_answers=len(people) - len(matched),
-        )
-    answers = []
-    for k, person in enumerate(people):
-        b = best[k]
-        joints = None if b is None else np.asarray(forward_kinematics(b[0], b[1])[0], dtype=np.float64)
-        root_err = err = None
-        if k in matched:
-            truth_joints = truth_of[true_ids[matched[k]]]
-            root_err = float(np.linalg.norm(answer_roots[k] - true_roots[matched[k]]) * 100.0)
-            if joints is not None:
-                err = float(joint_distance(joints, truth_joints) * 100.0)
-        answers.append(
-            PersonAnswer(
-                frame_index=index,
-                person_id=int(ids[k]),
-                online=Pose3D(
-                    root=answer_roots[k].copy(),
-                    angles=None if b is None else np.asarray(b[0], dtype=np.float64).copy(),
-                    joints=joints,
-                    error_cm=err,
-                ),
-                smoothed=None,
-                root_error_cm=root_err,
-                log_likelihood=_finite_or_none(person.hypotheses.log_likelihood[0]) if b is not None else None,
-                candidate_count=int(person.candidates.total),
-                seconds=0.0,
-            )
-        )
-    seconds = (time.perf_counter() - start) / max(len(people), 1)
-    answers = [
-        PersonAnswer(
-            a.frame_index,
-            a.person_id,
-            a.online,
-            a.smoothed,
-            a.root_error_cm,
-            a.log_likelihood,
-            a.candidate_count,
-            seconds,
-        )
-        for a in answers
+    choices = [
+        Choice(p.hypotheses.poses[0], p.hypotheses.roots[0], float(p.hypotheses.log_likelihood[0]))
+        if len(p.hypotheses)
+        else None
+        for p in people
     ]
+    answers, evaluation, _ = answer_frame(
+        index, ids, choices, roots, [int(p.candidates.total) for p in people], truth
+    )
+    seconds = (time.perf_counter() - start) / max(len(people), 1)
+    answers = [replace(a, seconds=seconds) for a in answers]
     new_state = TrajectoryState(
         last_index=index,
         next_id=int(next_id),

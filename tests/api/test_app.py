@@ -62,7 +62,7 @@ def test_upload_create_job_and_poll(api, token, tmp_path):
     assert doc["frames"] == 3 and doc["cameras"] == ["cam0", "cam1", "cam2"] and doc["has_groundtruth"]
     again = api.post("/sequences", headers=auth, files={"file": ("copy.zip", zipped(seq), "application/zip")})
     assert again.json()["id"] == doc["id"]  # same content, stored once
-    r = api.post("/jobs", headers=auth, json={"sequence_id": doc["id"], "config": "s-det", "chunk_size": 2})
+    r = api.post("/jobs", headers=auth, json={"sequence_id": doc["id"], "config": "single", "chunk_size": 2})
     assert r.status_code == 201, r.text
     job = r.json()
     assert (
@@ -85,14 +85,14 @@ def test_bad_requests_get_actionable_4xx(api, token, tmp_path):
         zf.writestr("calibration.json", json.dumps({"fps": 20, "cameras": []}))
     r = api.post("/sequences", headers=auth, files={"file": ("x.zip", buf.getvalue(), "application/zip")})
     assert r.status_code == 422 and "at least one camera" in r.json()["detail"]
-    r = api.post("/jobs", headers=auth, json={"sequence_id": 999, "config": "s-det"})
+    r = api.post("/jobs", headers=auth, json={"sequence_id": 999, "config": "single"})
     assert r.status_code == 404 and "no sequence 999" in r.json()["detail"]
     r = api.post("/jobs", headers=auth, json={"sequence_id": 1, "config": "bogus"})
     assert r.status_code == 422 and "unknown configuration 'bogus'" in r.json()["detail"]
     r = api.post("/jobs", headers=auth, json={"sequence_id": 1, "config": "st-det-pred"})
     assert r.status_code == 422 and "not available yet" in r.json()["detail"]
     assert api.get("/jobs/12345", headers=auth).status_code == 404
-    r = api.post("/submissions", headers=auth, json={"name": "b", "sequence_ids": [7], "configs": ["s-det"]})
+    r = api.post("/submissions", headers=auth, json={"name": "b", "sequence_ids": [7], "configs": ["single"]})
     assert r.status_code == 404 and "no sequences [7]" in r.json()["detail"]
 
 
@@ -104,7 +104,7 @@ def test_a_benchmark_submission_groups_jobs(api, token, tmp_path):
         ids.append(
             api.post("/sequences", headers=auth, files={"file": ("s.zip", zipped(seq), "application/zip")}).json()["id"]
         )
-    r = api.post("/submissions", headers=auth, json={"name": "bench", "sequence_ids": ids, "configs": ["s-det"]})
+    r = api.post("/submissions", headers=auth, json={"name": "bench", "sequence_ids": ids, "configs": ["single"]})
     assert r.status_code == 201
     sub = r.json()
     assert len(sub["jobs"]) == 2

@@ -14,7 +14,7 @@ def scene(tmp_path_factory):
 
 
 def test_the_report_accounts_for_every_stored_byte(scene, tiny_library_path):
-    config = resolve_config("s-det", {"verify": {"max_hypotheses": 40}}, chunk_size=2, library=str(tiny_library_path))
+    config = resolve_config("single", {"verify": {"max_hypotheses": 40}}, chunk_size=2, library=str(tiny_library_path))
     seen = []
     report = bench_evidence([scene], config, frames=2, progress=seen.append)
     doc = report.document
@@ -28,7 +28,7 @@ def test_the_report_accounts_for_every_stored_byte(scene, tiny_library_path):
     assert all(v > 0 for v in ms.values())
     assert report.lines[0] == "1 sequence(s), 2 frames, 2 person-frames"
     with pytest.raises(ValueError, match="needs a library"):
-        bench_evidence([scene], resolve_config("s-det"), frames=2)
+        bench_evidence([scene], resolve_config("single"), frames=2)
 
 
 def test_the_command_refuses_bad_input_in_one_line(scene, tmp_path, capsys):

@@ -64,7 +64,7 @@ def test_run_refuses_a_bad_likelihoods_file_before_storing_anything(smoke, tmp_p
     monkeypatch.setenv("POSETRELLIS_HOME", str(tmp_path / "home"))
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"format": "posetrellis-likelihoods", "format_version": 1, "shape": {"k": -1}}))
-    argv = ["run", str(smoke), "--config", "s-det", "--out", str(tmp_path / "r.json"), "--likelihoods", str(bad)]
+    argv = ["run", str(smoke), "--config", "single", "--out", str(tmp_path / "r.json"), "--likelihoods", str(bad)]
     assert main(argv) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and str(bad) in err[0] and "parts" in err[0]

@@ -33,7 +33,7 @@ FRAMES = 12
 
 def cheap_config(chunk_size: int = 2) -> PipelineConfig:
     """A cheap configuration: short warm-up, so that many small chunks stay fast."""
-    return job_config("s-det", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}, chunk_size=chunk_size)
+    return job_config("single", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}, chunk_size=chunk_size)
 
 
 def comparable(doc: dict[str, Any]) -> dict[str, Any]:

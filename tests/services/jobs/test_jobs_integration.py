@@ -57,7 +57,7 @@ def test_with_a_library_the_job_estimates_poses_like_the_direct_run(redis_pg, sc
 
     lib = load_library(tiny_library_path)
     config = job_config(
-        "s-det",
+        "single",
         {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}},
         chunk_size=6,
         library=library_ref(tiny_library_path),
@@ -155,7 +155,7 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
         "run",
         str(scene),
         "--config",
-        "s-det",
+        "single",
         "--out",
         str(out),
         "--workers",
@@ -172,7 +172,7 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     assert doc["config"]["preprocess"]["chunk_frames"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
     assert (tmp_path / "home" / "posetrellis.db").exists() and (tmp_path / "home" / "broker.db").exists()
     with open_sequence(scene) as seq:
-        reference = run_direct(seq, job_config("s-det", chunk_size=10))
+        reference = run_direct(seq, job_config("single", chunk_size=10))
     assert comparable(doc) == comparable(reference)
 
 

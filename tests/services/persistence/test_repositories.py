@@ -37,7 +37,7 @@ def empty_frames(lo, hi):
 
 def make_job(s, chunks=((0, 9), (10, 19))):
     rec = repo.get_or_create_sequence(s, stored())
-    return repo.create_job(s, rec, "s-det", {"name": "s-det"}, list(chunks), 20)
+    return repo.create_job(s, rec, "single", {"name": "single"}, list(chunks), 20)
 
 
 def test_sequences_are_deduplicated_by_content(db_url):

@@ -20,14 +20,14 @@ def test_defaults_have_one_chunk_size():
 
 
 def test_overrides_merge_into_the_defaults():
-    c = job_config("s-det", {"verify": {"keep": 30}, "preprocess": {"warmup_frames": 4}, "keep_candidates": 5}, seed=3)
+    c = job_config("single", {"verify": {"keep": 30}, "preprocess": {"warmup_frames": 4}, "keep_candidates": 5}, seed=3)
     assert (c.verify.keep, c.preprocess.warmup_frames, c.keep_candidates, c.seed) == (30, 4, 5, 3)
     assert c.verify.dt_cap_px == 20.0 and c.preprocess.voxel_size_m == 0.03  # the rest stays default
 
 
 def test_the_stored_form_round_trips():
     lib = LibraryRef("/data/lib.ptlib", "ab" * 8)
-    c = job_config("s-det", {"hypotheses": {"n_best": 100}, "verify": {"mesh": [6, 10]}}, library=lib, chunk_size=9)
+    c = job_config("single", {"hypotheses": {"n_best": 100}, "verify": {"mesh": [6, 10]}}, library=lib, chunk_size=9)
     doc = json.loads(json.dumps(c.to_dict()))
     assert doc["stages"] == ["preprocess", "hypotheses", "verify", "track"]
     back = PipelineConfig.from_dict(doc)
@@ -66,19 +66,19 @@ def test_documents_stored_before_one_chunk_field_still_read():
 )
 def test_bad_overrides_are_refused_naming_the_field(overrides, message):
     with pytest.raises(ValueError, match=message):
-        job_config("s-det", overrides)
+        job_config("single", overrides)
 
 
 def test_unknown_configuration_names_are_refused():
     with pytest.raises(ValueError, match="unknown configuration 'bogus'; expected one of s-det"):
         job_config("bogus")
-    assert set(CONFIG_NAMES) >= {"s-det", "papf"}
+    assert set(CONFIG_NAMES) >= {"single", "papf"}
 
 
 def test_the_pre_processing_scale_carries_over_to_hypothesis_generation():
-    c = job_config("s-det", {"preprocess": {"target_pixels_per_metre": 70.0}})
+    c = job_config("single", {"preprocess": {"target_pixels_per_metre": 70.0}})
     assert c.hypotheses.preprocess_pixels_per_metre == 70.0
-    c = job_config("s-det", {"preprocess": {"scale_mode": "height"}, "hypotheses": {"scale_source": "geometry"}})
+    c = job_config("single", {"preprocess": {"scale_mode": "height"}, "hypotheses": {"scale_source": "geometry"}})
     assert c.hypotheses.scale_source == "geometry"
 
 

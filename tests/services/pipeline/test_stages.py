@@ -35,7 +35,7 @@ def scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="module")
 def config(tiny_library_path):
     lib = load_library(tiny_library_path)
-    return job_config("s-det", CHEAP, chunk_size=2, library=LibraryRef(str(tiny_library_path), lib.content_hash))
+    return job_config("single", CHEAP, chunk_size=2, library=LibraryRef(str(tiny_library_path), lib.content_hash))
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +158,7 @@ def test_the_colours_for_texture_come_from_the_frame_images(scene, config, stage
 
 
 def test_without_a_library_stage_one_finds_people_only(scene):
-    config = job_config("s-det", CHEAP, chunk_size=2)
+    config = job_config("single", CHEAP, chunk_size=2)
     with open_sequence(scene) as seq:
         obs = detect_chunk(seq.read_frame, seq.rig, [0, 1], seq.indices, config, sequence_backgrounds(seq))
     assert [o.index for o in obs] == [0, 1]

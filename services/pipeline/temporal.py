@@ -1,0 +1,314 @@
+"""Stage 2 of the temporal configurations (``s-det``, ``s-det-pred``): a List Viterbi trellis per person.
+
+Per frame, in frame order: people are associated with tracks (:func:`services.pipeline.track.associate`
+against every track found within the last ``temporal.max_gap_frames`` frames); each track's nodes are
+its person's verified detections (all that stage 1 kept) and, with predictions, ``temporal.predictions``
+poses predicted from the track's N best trajectories (:func:`services.temporal.predict.predict`) and
+verified here against the same stored evidence as the detections. The nodes join the track's trellis
+(:func:`services.temporal.trellis.extend`); the on-line answer is the best trajectory's end, the
+smoothed answer of a frame is the best trajectory's node there when the frame is about to leave the
+window (or when the track or the sequence ends). A track whose person is not found in a frame gets
+an empty frame (detections only) or its predictions at a neutral likelihood (with predictions), which
+bridges the gap; after ``max_gap_frames`` frames without its person the track ends.
+
+Randomness (the predictions) is drawn from ``numpy.random.default_rng([seed, track id, frame])``, so a
+step recomputed after a redelivery draws the same predictions; the whole state is a frozen
+:class:`TemporalState` that :mod:`services.io.records` stores as the trajectory checkpoint.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from services.geometry.camera import Rig
+from services.pipeline.config import PipelineConfig
+from services.pipeline.records import (
+    FrameAnswers,
+    FrameObservation,
+    Pending,
+    PersonAnswer,
+    PersonObservation,
+    TemporalState,
+    Track,
+    TrajectoryState,
+)
+from services.pipeline.stages import Choice, GroundTruthFn, TrajectoryStage, answer_frame, smoothed_pose
+from services.pipeline.track import associate
+from services.temporal.motion import MotionModel
+from services.temporal.sampling import predict
+from services.temporal.trellis import Nodes, TrackWindow, best_nodes, extend
+from services.verify import Measurer, observations, verify
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, eq=False)
+class TemporalStep:
+    """One frame's output: its on-line answers (and evaluation), and answers of earlier frames now smoothed."""
+
+    frame: FrameAnswers
+    smoothed: tuple[PersonAnswer, ...]
+
+
+def detection_nodes(person: PersonObservation) -> Nodes:
+    """A person's verified detections as trellis nodes (those with a finite log-likelihood)."""
+    h = person.hypotheses
+    ok = np.isfinite(h.log_likelihood)
+    return Nodes(h.poses[ok], h.roots[ok], h.log_likelihood[ok], np.zeros(int(ok.sum()), dtype=bool))
+
+
+def _finalize(track: Track, upto: int | None) -> tuple[Track, list[PersonAnswer]]:
+    """Smoothed answers for the pending frames ``<= upto`` (all with None) from the best trajectory."""
+    if track.window is None or not track.pending:
+        return track, []
+    best = best_nodes(track.window)
+    where = {int(f): k for k, f in enumerate(track.window.frames)}
+    out, keep = [], []
+    for p in track.pending:
+        f = p.answer.frame_index
+        if upto is not None and f > upto:
+            keep.append(p)
+            continue
+        k = where.get(f)
+        node = -1 if k is None else int(best[k])
+        if node < 0:
+            out.append(p.answer)
+            continue
+        n = track.window.nodes[k]
+        out.append(replace(p.answer, smoothed=smoothed_pose(n.poses[node], n.roots[node], p.truth)))
+    return replace(track, pending=tuple(keep)), out
+
+
+def temporal_step(
+    state: TemporalState,
+    observation: FrameObservation,
+    config: PipelineConfig,
+    rig: Rig,
+    motion: MotionModel,
+    measurer: Measurer,
+    truth: Mapping[int, FloatArray] | None = None,
+) -> tuple[TemporalState, TemporalStep]:
+    """The temporal stage for one frame (see the module docstring).
+
+    Parameters
+    ----------
+    state : TemporalState
+        After the previous frame (``TemporalState()`` before the first).
+    observation : FrameObservation
+        The next frame (ascending order), with its people's evidence (stage 1 with a library).
+    config : PipelineConfig
+        A temporal configuration (``s-det``, ``s-det-pred``).
+    rig : Rig
+        The sequence's cameras, for verifying predictions.
+    motion : MotionModel
+        At the sequence's frame rate.
+    measurer : Measurer
+        Verification's renderer for ``config.verify``.
+    truth : mapping of true person id to (8, 3) float array, metres, optional
+        The frame's ground truth (None: the sequence has none).
+    """
+    index = int(observation.index)
+    if state.last_index is not None and index <= state.last_index:
+        raise ValueError(f"frames must come in ascending order: {index} after {state.last_index}")
+    tc = config.temporal
+    with_predictions = config.predicts
+    start = time.perf_counter()
+    people = observation.people
+    live = {t.id: t for t in state.tracks if index - t.last_seen <= tc.max_gap_frames}
+    smoothed: list[PersonAnswer] = []
+    for t in state.tracks:
+        if t.id not in live:
+            _, out = _finalize(t, None)
+            smoothed.extend(out)
+    roots = np.array([p.position for p in people], dtype=np.float64).reshape(-1, 3)
+    ids, next_id = associate({i: t.root for i, t in live.items()}, roots, state.next_id, config.track.max_step_m)
+    counts = state.predictions
+    updated: dict[int, Track] = {}
+    choices: list[Choice | None] = []
+    for k, person in enumerate(people):
+        tid = int(ids[k])
+        old = live.get(tid)
+        nodes = detection_nodes(person)
+        if with_predictions and old is not None and old.window is not None and person.evidence is not None:
+            rng = np.random.default_rng([config.seed, tid, index])
+            pred, c = predict(old.window, index, motion, tc, rng, motion.fps)
+            counts = counts + c
+            if len(pred):
+                v = verify(
+                    observations(person.evidence, rig, config.verify),
+                    pred.poses,
+                    pred.roots,
+                    config.likelihoods,
+                    config.verify,
+                    measurer,
+                )
+                ok = np.isfinite(v.log_likelihood)
+                nodes = Nodes.join(
+                    nodes,
+                    Nodes(v.poses[ok], v.roots[ok], v.log_likelihood[ok], np.ones(int(ok.sum()), dtype=bool)),
+                )
+        window = old.window if old is not None else None
+        if window is not None or len(nodes):
+            window = extend(window, tid, index, nodes, motion, tc)
+        choice = None
+        if window is not None and len(nodes):
+            best = int(best_nodes(window)[-1])
+            n = window.nodes[-1]
+            choice = Choice(n.poses[best], n.roots[best], float(n.log_likelihood[best]), bool(n.predicted[best]))
+        choices.append(choice)
+        pending = old.pending if old is not None else ()
+        updated[tid] = Track(tid, roots[k].copy(), index, window, pending)
+    for tid, t in live.items():
+        if tid in updated:
+            continue
+        window = t.window
+        if window is not None:
+            gap_nodes = Nodes.empty()
+            if with_predictions:
+                rng = np.random.default_rng([config.seed, tid, index])
+                pred, c = predict(window, index, motion, tc, rng, motion.fps)
+                counts = counts + c
+                # no evidence of the person in this frame: every prediction alike (a neutral likelihood)
+                gap_nodes = replace(pred, log_likelihood=np.zeros(len(pred)))
+            window = extend(window, tid, index, gap_nodes, motion, tc)
+        updated[tid] = replace(t, window=window)
+    answers, evaluation, matched = answer_frame(
+        index,
+        [int(i) for i in ids],
+        choices,
+        roots,
+        [int(p.candidates.total) for p in people],
+        truth,
+    )
+    seconds = (time.perf_counter() - start) / max(len(people), 1)
+    answers = [replace(a, seconds=seconds) for a in answers]
+    tracks = []
+    for tid in sorted(updated):
+        t = updated[tid]
+        if tid in ids:
+            k = ids.index(tid)
+            a = next(x for x in answers if x.person_id == tid)
+            if choices[k] is not None:
+                t = replace(t, pending=(*t.pending, Pending(a, matched[k])))
+        if t.window is not None and t.window.frames.shape[0] >= tc.window:
+            # the window's oldest frame leaves it with the next frame: its smoothed answer is final now
+            t, out = _finalize(t, int(t.window.frames[0]))
+            smoothed.extend(out)
+        tracks.append(t)
+    new_state = TemporalState(index, int(next_id), tuple(tracks), counts)
+    frame = FrameAnswers(index, tuple(sorted(answers, key=lambda a: a.person_id)), evaluation)
+    return new_state, TemporalStep(frame, tuple(smoothed))
+
+
+def temporal_finish(state: TemporalState) -> tuple[TemporalState, tuple[PersonAnswer, ...]]:
+    """The smoothed answers still pending at the end of the sequence; the state with none pending."""
+    out: list[PersonAnswer] = []
+    tracks = []
+    for t in state.tracks:
+        t2, o = _finalize(t, None)
+        out.extend(o)
+        tracks.append(t2)
+    return replace(state, tracks=tuple(tracks)), tuple(out)
+
+
+_MEASURERS: dict[object, Measurer] = {}
+
+
+def _measurer(config: PipelineConfig) -> Measurer:
+    key = config.verify
+    if key not in _MEASURERS:
+        if len(_MEASURERS) >= 8:
+            _MEASURERS.clear()
+        _MEASURERS[key] = Measurer(config.verify)
+    return _MEASURERS[key]
+
+
+class TemporalStage:
+    """The temporal stage as a stateful consumer of frames: a thin wrapper over :func:`temporal_step`.
+
+    Parameters
+    ----------
+    config : PipelineConfig
+        A temporal configuration.
+    rig : Rig
+        The sequence's cameras (its ``fps`` sets the motion model's frame rate).
+    groundtruth : callable, optional
+        ``groundtruth(index) -> {true person id: (8, 3) array}``; None without ground truth.
+    state : TemporalState, optional
+        Where to resume (default: before the first frame).
+    """
+
+    def __init__(
+        self,
+        config: PipelineConfig,
+        rig: Rig,
+        groundtruth: GroundTruthFn | None = None,
+        state: TemporalState | None = None,
+    ) -> None:
+        if not config.temporal_stage:
+            raise ValueError(f"configuration {config.name!r} has no temporal stage")
+        self.config = config
+        self.rig = rig
+        self.groundtruth = groundtruth
+        self.motion = config.motion.at_fps(float(rig.fps)) if rig.fps else config.motion
+        self.measurer = _measurer(config)
+        self.state = state if state is not None else TemporalState()
+
+    def step(self, observation: FrameObservation) -> TemporalStep:
+        """The next frame's on-line answers, and the answers of earlier frames that are now smoothed."""
+        truth = self.groundtruth(observation.index) if self.groundtruth is not None else None
+        self.state, out = temporal_step(
+            self.state, observation, self.config, self.rig, self.motion, self.measurer, truth
+        )
+        return out
+
+    def finish(self) -> tuple[PersonAnswer, ...]:
+        """The smoothed answers of the frames still in the window at the end of the sequence."""
+        self.state, out = temporal_finish(self.state)
+        return out
+
+
+class SingleFrameStage:
+    """``single``'s stage 2 (:class:`~services.pipeline.stages.TrajectoryStage`) with the temporal stage's interface."""
+
+    def __init__(
+        self, config: PipelineConfig, groundtruth: GroundTruthFn | None = None, state: TrajectoryState | None = None
+    ) -> None:
+        self.inner = TrajectoryStage(config, groundtruth, state)
+
+    @property
+    def state(self) -> TrajectoryState:
+        return self.inner.state
+
+    def step(self, observation: FrameObservation) -> TemporalStep:
+        return TemporalStep(self.inner.step(observation), ())
+
+    def finish(self) -> tuple[PersonAnswer, ...]:
+        return ()
+
+
+def stage_two(
+    config: PipelineConfig,
+    rig: Rig,
+    groundtruth: GroundTruthFn | None = None,
+    state: TrajectoryState | TemporalState | None = None,
+) -> SingleFrameStage | TemporalStage:
+    """Stage 2 of ``config``: the List Viterbi for the temporal configurations, else the single-frame choice."""
+    if config.temporal_stage:
+        if state is not None and not isinstance(state, TemporalState):
+            raise ValueError("a temporal configuration resumes only from a temporal checkpoint")
+        return TemporalStage(config, rig, groundtruth, state)
+    if state is not None and not isinstance(state, TrajectoryState):
+        raise ValueError("the single-frame configuration resumes only from its own checkpoint")
+    return SingleFrameStage(config, groundtruth, state)
+
+
+def with_smoothed(answers: list[PersonAnswer], smoothed: tuple[PersonAnswer, ...] | list[PersonAnswer]) -> list[PersonAnswer]:
+    """``answers`` with each one that has a smoothed version replaced by it (keyed by frame and person)."""
+    by_key = {(a.frame_index, a.person_id): a for a in smoothed}
+    return [by_key.get((a.frame_index, a.person_id), a) for a in answers]

@@ -1,0 +1,66 @@
+"""Parameters of the temporal stage (paper section 3.6): the List Viterbi window, the predictions, tracks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+from services.validation import check_fields, from_mapping, need, to_mapping
+
+
+@dataclass(frozen=True)
+class TemporalConfig:
+    """The trellis, the predictions and the tracks of the temporal configurations.
+
+    Attributes
+    ----------
+    window : int
+        Frames the List Viterbi keeps back pointers for (the paper's 50); a frame's smoothed answer is
+        the best trajectory's node there when the frame is about to leave the window.
+    n_best : int
+        Trajectories kept (the paper's N = 500).
+    predictions : int
+        Predictions per person and frame (the paper's K = 200), with the ``-pred`` configurations.
+    transition_weight : float
+        Factor on the motion model's log-probabilities (Eq. 10) against the verification's
+        log-likelihoods (Eq. 2): 1 is the paper's product of probabilities. Chosen on training
+        sequences (``posetrellis bench temporal --sweep-weight``), never on the benchmark.
+    transition_floor : float or None
+        Lower bound on a transition's log-probability (after the weight), nats: a robust floor, so that
+        one detection far from every other cannot end a trajectory by itself; None: no floor.
+    max_gap_frames : int
+        Frames a track survives without its person being found (about a second at 20 fps).
+    root_measurement_std : float
+        The root Kalman filter's measurement noise on a trajectory's roots, metres (about the root
+        error of single-frame recovery); its process noise is the motion model's, fitted on the
+        training clips.
+    check_collisions : bool
+        Drop self-colliding predictions (:func:`services.temporal.predict.predict_poses`).
+    """
+
+    _config_prefix: ClassVar[str] = "temporal"
+
+    window: int = 50
+    n_best: int = 500
+    predictions: int = 200
+    transition_weight: float = 1.0
+    transition_floor: float | None = None
+    max_gap_frames: int = 20
+    root_measurement_std: float = 0.04
+    check_collisions: bool = True
+
+    def __post_init__(self) -> None:
+        check_fields(self)
+        need(self, self.window >= 2, "window", "an integer of at least 2")
+        need(self, self.n_best >= 1, "n_best", "a positive integer")
+        need(self, self.predictions >= 0, "predictions", "a non-negative integer")
+        need(self, self.transition_weight > 0, "transition_weight", "positive")
+        need(self, self.max_gap_frames >= 0, "max_gap_frames", "a non-negative integer")
+        need(self, self.root_measurement_std > 0, "root_measurement_std", "positive")
+
+    def to_dict(self) -> dict[str, Any]:
+        return to_mapping(self)
+
+    @classmethod
+    def from_dict(cls, d: Any) -> TemporalConfig:
+        return from_mapping(cls, d)

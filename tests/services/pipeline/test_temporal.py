@@ -1,0 +1,173 @@
+"""The temporal stage (List Viterbi per person) on synthetic stage-1 records: no rendering needed.
+
+Each frame's detections hold the true pose (with a little noise), the same pose turned by 180 degrees
+(the bimodal single-frame answer of the paper's Figure 5) and random poses; the turned pose scores
+best in some frames. The single-frame choice then jumps between the two; the List Viterbi keeps to
+the true trajectory because the turn would need an impossible change between frames.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from services.body.model import forward_kinematics, joint_distance
+from services.io.temporal import decode_temporal_state, encode_temporal_state
+from services.pipeline.config import job_config
+from services.pipeline.records import (
+    Candidates,
+    FrameObservation,
+    Hypotheses,
+    PersonObservation,
+    TemporalState,
+    TrajectoryState,
+)
+from services.pipeline.stages import TrajectoryStage
+from services.pipeline.temporal import TemporalStage, stage_two, with_smoothed
+from tests.helpers.scenes import small_rig
+
+FPS = 20.0
+N_FRAMES = 40
+
+
+def _truth_motion(n: int, start: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    poses = np.zeros((n, 13))
+    t = np.arange(n) / FPS
+    poses[:, 0] = 0.4 * t  # a slow turn
+    poses[:, 3] = 0.3 + 0.2 * np.sin(2 * t)  # left arm abduction
+    poses[:, 7] = 0.3 + 0.2 * np.cos(2 * t)  # right arm abduction
+    poses[:, 6] = 0.5
+    poses[:, 10] = 0.5
+    roots = start + np.outer(t, [0.8, 0.1, 0.0]) + np.array([0.0, 0.0, 1.3])
+    return poses, roots
+
+
+def _person(pid: int, pose: np.ndarray, root: np.ndarray, flip_wins: bool, rng: np.random.Generator) -> PersonObservation:
+    true = pose + rng.normal(0, 0.01, 13)
+    turned = pose.copy()
+    turned[0] = np.angle(np.exp(1j * (pose[0] + np.pi)))
+    others = pose + rng.normal(0, 0.6, (6, 13))
+    poses = np.vstack([true, turned, others])
+    roots = np.repeat(root[None], len(poses), axis=0) + rng.normal(0, 0.01, (len(poses), 3))
+    ll = np.concatenate([[-10.0, -10.5 if not flip_wins else -9.5], -14.0 + rng.normal(0, 0.5, 6)])
+    order = np.argsort(-ll, kind="stable")
+    h = Hypotheses(
+        poses=poses[order],
+        roots=roots[order],
+        log_likelihood=ll[order],
+        part_log_likelihood=np.repeat(ll[order, None], 3, axis=1) / 3,
+        shape_distance=-ll[order],
+        cameras=np.full(len(poses), 3, dtype=np.int64),
+        candidate_rank=order.astype(np.int64),
+    )
+    return PersonObservation(
+        id=pid,
+        position=root.copy(),
+        lower=root - 0.5,
+        upper=root + 0.5,
+        height_m=1.75,
+        n_voxels=1000,
+        views=(),
+        candidates=Candidates.empty(),
+        hypotheses=h,
+        evidence=None,
+    )
+
+
+def _rig():
+    return replace(small_rig(), fps=FPS)
+
+
+@pytest.fixture(scope="module")
+def sequence():
+    rng = np.random.default_rng(7)
+    people = [_truth_motion(N_FRAMES, np.array([0.0, -1.0, 0.0]), rng), _truth_motion(N_FRAMES, np.array([0.0, 1.5, 0.0]), rng)]
+    flips = rng.random((N_FRAMES, 2)) < 0.35
+    obs, truth = [], []
+    for f in range(N_FRAMES):
+        ps = tuple(_person(k, people[k][0][f], people[k][1][f], bool(flips[f, k]), rng) for k in range(2))
+        obs.append(FrameObservation(index=f, people=ps, timings_ms={}, seconds=0.0))
+        truth.append({k: forward_kinematics(people[k][0][f], people[k][1][f])[0] for k in range(2)})
+    return obs, truth, flips
+
+
+@pytest.fixture(scope="module")
+def config():
+    return job_config("s-det", {"temporal": {"window": 10}})
+
+
+def _run(stage, obs):
+    steps = [stage.step(o) for o in obs]
+    smoothed = [a for s in steps for a in s.smoothed] + list(stage.finish())
+    return steps, with_smoothed([a for s in steps for a in s.frame.answers], smoothed)
+
+
+def _errors(answers, which):
+    return np.array([getattr(a, which).error_cm for a in answers if getattr(a, which) is not None])
+
+
+def test_the_trajectory_stays_on_the_true_orientation_where_single_frames_flip(sequence, config):
+    obs, truth, flips = sequence
+    rig = _rig()
+    single = TrajectoryStage(job_config("single"), truth.__getitem__)
+    single_err = np.array([a.online.error_cm for o in obs for a in single.step(o).answers])
+    _, answers = _run(TemporalStage(config, rig, truth.__getitem__), obs)
+    online, smoothed = _errors(answers, "online"), _errors(answers, "smoothed")
+    assert len(smoothed) == len(answers) == 2 * N_FRAMES, "every frame gets its smoothed answer"
+    # the single-frame choice is off by the turn wherever the turned pose scored best
+    assert np.sum(single_err > 20) == flips.sum() > 0
+    assert smoothed.max() < 5.0, "the smoothed trajectory never takes the turned pose"
+    assert np.median(online) < 5.0
+    assert online.mean() < single_err.mean()
+
+
+def test_each_person_keeps_a_track_and_ids_follow_the_detections(sequence, config):
+    obs, truth, _ = sequence
+    _, answers = _run(TemporalStage(config, _rig(), truth.__getitem__), obs)
+    by_id: dict[int, list] = {}
+    for a in answers:
+        by_id.setdefault(a.person_id, []).append(a)
+    assert sorted(by_id) == [0, 1] and all(len(v) == N_FRAMES for v in by_id.values())
+    for pid, rows in by_id.items():
+        assert all(r.online.error_cm is not None and r.online.error_cm < 60 for r in rows), pid
+
+
+def test_a_resumed_stage_gives_the_same_answers_as_an_undisturbed_one(sequence, config):
+    obs, truth, _ = sequence
+    rig = _rig()
+    _, expected = _run(TemporalStage(config, rig, truth.__getitem__), obs)
+    first = TemporalStage(config, rig, truth.__getitem__)
+    steps = [first.step(o) for o in obs[:17]]
+    blob = encode_temporal_state(first.state)
+    resumed = TemporalStage(config, rig, truth.__getitem__, decode_temporal_state(blob))
+    steps += [resumed.step(o) for o in obs[17:]]
+    smoothed = [a for s in steps for a in s.smoothed] + list(resumed.finish())
+    got = with_smoothed([a for s in steps for a in s.frame.answers], smoothed)
+    key = lambda a: (a.frame_index, a.person_id, a.online.error_cm, a.smoothed.error_cm)  # noqa: E731
+    assert [key(a) for a in got] == [key(a) for a in expected]
+
+
+def test_a_frame_without_the_person_is_bridged_and_a_long_absence_ends_the_track(sequence, config):
+    obs, truth, _ = sequence
+    rig = _rig()
+    gap = [replace(o, people=o.people[:1]) if 10 <= o.index < 13 else o for o in obs]
+    _, answers = _run(TemporalStage(config, rig, truth.__getitem__), gap)
+    ids = {a.person_id for a in answers}
+    assert ids == {0, 1}, "person 1 keeps its id across a 3-frame gap"
+    short = job_config("s-det", {"temporal": {"window": 10, "max_gap_frames": 2}})
+    _, answers = _run(TemporalStage(short, rig, truth.__getitem__), gap)
+    assert {a.person_id for a in answers} == {0, 1, 2}, "after more than max_gap_frames the person is a new track"
+
+
+def test_stage_two_picks_the_stage_of_the_configuration_and_refuses_the_wrong_checkpoint(config):
+    rig = _rig()
+    assert isinstance(stage_two(config, rig), TemporalStage)
+    assert not isinstance(stage_two(job_config("single"), rig), TemporalStage)
+    with pytest.raises(ValueError, match="temporal checkpoint"):
+        stage_two(config, rig, None, TrajectoryState())
+    with pytest.raises(ValueError, match="no temporal stage"):
+        TemporalStage(job_config("single"), rig)
+    with pytest.raises(ValueError, match="its own checkpoint"):
+        stage_two(job_config("single"), rig, None, TemporalState())
