@@ -8,7 +8,8 @@ it prints and the document ``--json`` writes):
 * :func:`services.bench.preprocess.bench_preprocess`: people found, root error, mask IoU, speed;
 * :func:`services.bench.hypotheses.bench_hypotheses`: candidate recall, errors, work and speed;
 * :func:`services.bench.verify.bench_verify`: single-frame errors after verification, its speed;
-* :func:`services.bench.scale.bench_scale`: job throughput with several worker processes.
+* :func:`services.bench.scale.bench_scale`: job throughput with several worker processes;
+* :func:`services.bench.trellis.bench_trellis`: List Viterbi milliseconds per frame.
 
 :mod:`services.bench.scenes` renders model scenes with ideal pre-processing, for tests and benchmarks.
 Frames are walked with :func:`services.pipeline.frames.sequence_frames` and detections are matched to

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from services.cli.errors import CliError
+from services.cli.options import counts
 from services.cli.report import emit
 
 
@@ -35,16 +36,6 @@ def register_bench(bsub: Any) -> None:
     p.add_argument("--batch", type=int, default=12, help="jobs in the modelled benchmark submission (default 12)")
     p.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
     p.set_defaults(handler=_bench_scale)
-
-
-def _counts(text: str, what: str) -> list[int]:
-    try:
-        out = [int(x) for x in text.split(",") if x.strip()]
-    except ValueError:
-        raise CliError(f"{what} must be comma-separated whole numbers, got {text!r}") from None
-    if not out or min(out) < 1:
-        raise CliError(f"{what} must be whole numbers of at least 1, got {text!r}")
-    return out
 
 
 def pick_sequence(data: str) -> Path:
@@ -74,8 +65,8 @@ def _local_workers(settings: Any, n: int) -> Iterator[None]:
 def _bench_scale(args: argparse.Namespace) -> int:
     from services.bench.scale import JobFailed, bench_scale
 
-    workers = _counts(args.workers, "--workers")
-    simulate = _counts(args.simulate, "--simulate")
+    workers = counts(args.workers, "--workers")
+    simulate = counts(args.simulate, "--simulate")
     seq_path = pick_sequence(args.data)
     try:
         report = bench_scale(seq_path, workers, simulate, _local_workers, chunk_size=args.chunk_size, batch=args.batch)

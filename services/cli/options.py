@@ -1,4 +1,4 @@
-"""Options several commands share: ``--data`` folders of sequences and ``--set KEY=VALUE`` overrides."""
+"""Options several commands share: ``--data`` folders of sequences, ``--set KEY=VALUE`` overrides, number lists."""
 
 from __future__ import annotations
 
@@ -33,4 +33,15 @@ def parse_sets(items: list[str], into: dict[str, Any] | None = None) -> dict[str
             out[k] = json.loads(v)
         except json.JSONDecodeError:
             out[k] = v
+    return out
+
+
+def counts(text: str, what: str) -> list[int]:
+    """Comma-separated whole numbers of at least 1 (``--workers 1,2``), refused with a line naming ``what``."""
+    try:
+        out = [int(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise CliError(f"{what} must be comma-separated whole numbers, got {text!r}") from None
+    if not out or min(out) < 1:
+        raise CliError(f"{what} must be whole numbers of at least 1, got {text!r}")
     return out
