@@ -25,6 +25,7 @@ PURE = sorted(
                 "scene",
                 "pipeline",
                 "verify",
+                "temporal",
             )
             for p in (REPO / "services" / pkg).rglob("*.py")
         ),

@@ -1,4 +1,5 @@
-"""``posetrellis fit likelihoods``: fit verification's gammas and clustering threshold on training sequences."""
+"""``posetrellis fit likelihoods`` (verification's gammas and clustering threshold, on training sequences) and
+``posetrellis fit motion`` (the motion model, on the training motion-capture clips)."""
 
 from __future__ import annotations
 
@@ -52,6 +53,29 @@ def register(sub: Any) -> None:
     )
     f.add_argument("--no-progress", action="store_true")
     f.set_defaults(handler=_fit_likelihoods)
+
+    m = fsub.add_parser(
+        "motion",
+        help="fit the motion model (Eq. 10) and the root's Kalman process noise on the training clips",
+        description=(
+            "Retarget the training clips of the split file (<data>/mocap; benchmark clips are refused) at --fps, "
+            "fit the Gaussians on frame-to-frame changes of the root and of the torso, head and arm angles by "
+            "maximum likelihood, fit the root's constant-velocity Kalman process noise, and fit how the "
+            "covariances scale with the frame interval from the same clips at --rates. Writes the model (with "
+            "its provenance) to --out."
+        ),
+    )
+    m.add_argument("--data", required=True, metavar="DIR", help="the data folder holding mocap/")
+    m.add_argument("--fps", type=float, required=True, help="the sequences' frame rate (synth's default is 20)")
+    m.add_argument("--out", required=True, metavar="FILE", help="where to write the motion model JSON")
+    m.add_argument(
+        "--rates",
+        default=",".join(f"{r:g}" for r in _default_rates()),
+        metavar="LIST",
+        help="frame rates of the frame-rate study, comma-separated (default %(default)s; empty: none)",
+    )
+    m.add_argument("--clip", action="append", metavar="NAME", help="fit on this training clip only (repeatable)")
+    m.set_defaults(handler=_fit_motion)
 
 
 def sequence_folders(data: list[str]) -> list[Path]:
@@ -187,4 +211,63 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
             f"top-1 {h['top1_error_cm']:.1f} cm vs {h['exhaustive_top1_error_cm']:.1f} cm exhaustive, "
             f"agreement {h['agreement']:.2f}, speed-up {h['speedup']:.2f}x"
         )
+    return 0
+
+
+def _default_rates() -> tuple[float, ...]:
+    from services.temporal.training import DEFAULT_RATES
+
+    return DEFAULT_RATES
+
+
+def _motion_command(args: argparse.Namespace) -> str:
+    parts = ["posetrellis", "fit", "motion", "--data", args.data, "--fps", f"{args.fps:g}", "--out", args.out]
+    parts += ["--rates", args.rates]
+    for c in args.clip or []:
+        parts += ["--clip", c]
+    return shlex.join(parts)
+
+
+def _fit_motion(args: argparse.Namespace) -> int:
+    from services.io.motion_model import write_motion_model
+    from services.temporal.motion import GROUP_NAMES, GROUPS
+    from services.temporal.training import fit_training_motion_model
+
+    try:
+        rates = [float(r) for r in args.rates.split(",") if r.strip()]
+    except ValueError:
+        raise CliError(f"--rates must be comma-separated frame rates, got {args.rates!r}") from None
+    start = time.perf_counter()
+    model = fit_training_motion_model(
+        args.data, args.fps, rates, clips=args.clip, provenance={"command": _motion_command(args)}
+    )
+    write_motion_model(model, args.out)
+    prov = model.provenance
+    print(
+        f"fitted on {len(prov['clips'])} training clips, {prov['frames']} frames ({prov['changes']} changes) "
+        f"at {model.fps:g} fps in {time.perf_counter() - start:.1f} s -> {args.out}"
+    )
+    for g, stds in model.summary().items():
+        unit = "cm" if g == "root" else "deg"
+        values = [v * 100 for v in stds] if g == "root" else stds
+        named = ", ".join(f"{n} {v:.2f}" for n, v in zip(GROUP_NAMES[g], values, strict=True))
+        print(f"  {g} std per frame ({unit}): {named}; frame-rate exponent {model.exponents[g]:.2f}")
+    h, v = model.root_process_std
+    print(f"  root Kalman process noise: {h:.3f} horizontal, {v:.3f} vertical m s^-1.5")
+    for noise, c in (prov.get("kalman_check") or {}).get("by_measurement_std_m", {}).items():
+        print(
+            f"    one frame ahead, measured with {float(noise) * 100:g} cm noise: rms error "
+            f"{c['rms_error_h_cm']:.2f} / {c['rms_error_v_cm']:.2f} cm (horizontal / vertical), predicted std "
+            f"{c['predicted_std_h_cm']:.2f} / {c['predicted_std_v_cm']:.2f} cm, {c['within_95']:.3f} within the "
+            f"95 % ellipsoid"
+        )
+    study = prov.get("fps_study") or {}
+    if study:
+        print(f"  frame-rate law over {', '.join(f'{r:g}' for r in study['fps'])} fps (max relative std error):")
+        for g in GROUPS:
+            e = study["groups"][g]["max_relative_error"]
+            print(
+                f"    {g}: fitted {e['fitted']:.3f}, random walk (alpha 1) {e['random_walk']:.3f}, "
+                f"constant velocity (alpha 2) {e['constant_velocity']:.3f}"
+            )
     return 0

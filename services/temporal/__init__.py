@@ -1,0 +1,1 @@
+"""Temporal integration (paper section 3.6): the motion model, trajectory search and predictions."""
