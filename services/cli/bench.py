@@ -20,9 +20,16 @@ def register(sub: Any) -> None:
 
 def _extra_benchmarks() -> list[Any]:
     """Benchmarks of the pipeline stages, each a module with ``register_bench(bench_subparsers)``."""
-    from services.cli import bench_evidence, bench_hypotheses, bench_preprocess, bench_scale, bench_verify
+    from services.cli import (
+        bench_evidence,
+        bench_hypotheses,
+        bench_motion,
+        bench_preprocess,
+        bench_scale,
+        bench_verify,
+    )
 
-    return [bench_preprocess, bench_hypotheses, bench_verify, bench_evidence, bench_scale]
+    return [bench_preprocess, bench_hypotheses, bench_verify, bench_evidence, bench_scale, bench_motion]
 
 
 def _register_render(bsub: Any) -> None:
