@@ -1,4 +1,4 @@
-"""temporal stage: the trajectory checkpoint's binary part; jobs stored as s-det before it are single
+"""temporal stage: the trajectory checkpoint's binary part and its frame count; jobs stored as s-det before it are single
 
 Revision ID: 0005
 Revises: 0004
@@ -25,10 +25,12 @@ depends_on: str | Sequence[str] | None = None
 def upgrade() -> None:
     with op.batch_alter_table("jobs") as batch:
         batch.add_column(sa.Column("trajectory_blob", sa.LargeBinary(), nullable=True))
+        batch.add_column(sa.Column("checkpoint_frames", sa.Integer(), nullable=True))
     op.execute("UPDATE jobs SET config_name = 'single' WHERE config_name = 's-det'")
 
 
 def downgrade() -> None:
     op.execute("UPDATE jobs SET config_name = 's-det' WHERE config_name = 'single'")
     with op.batch_alter_table("jobs") as batch:
+        batch.drop_column("checkpoint_frames")
         batch.drop_column("trajectory_blob")

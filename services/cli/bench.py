@@ -23,13 +23,14 @@ def _extra_benchmarks() -> list[Any]:
     from services.cli import (
         bench_evidence,
         bench_hypotheses,
+        bench_motion,
         bench_preprocess,
         bench_scale,
         bench_trellis,
         bench_verify,
     )
 
-    return [bench_preprocess, bench_hypotheses, bench_verify, bench_evidence, bench_scale, bench_trellis]
+    return [bench_preprocess, bench_hypotheses, bench_verify, bench_evidence, bench_scale, bench_trellis, bench_motion]
 
 
 def _register_render(bsub: Any) -> None:

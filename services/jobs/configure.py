@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from services.io.likelihoods import read_likelihoods
-from services.temporal.motion import load_motion_model
+from services.io.motion_model import load_motion_model
 from services.pipeline.config import LibraryRef, PipelineConfig, job_config
 
 

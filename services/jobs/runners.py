@@ -25,11 +25,14 @@ from services.pipeline.config import PipelineConfig
 from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.result import summary_of
 from services.pipeline.stages import detect_chunk
-from services.pipeline.temporal import stage_two
+from services.pipeline.temporal import TemporalStage, stage_two
 from services.settings import Settings
 
 RESULT_BATCH_FRAMES = 5
 """The trajectory worker commits results (and progress) every this many frames."""
+TEMPORAL_CHECKPOINT_FRAMES = 25
+"""The temporal configurations' checkpoint (tens of MB per person at N = 500) is written every this many
+frames; a redelivered task recomputes the frames after it, which gives the same answers."""
 
 
 class JobFailed(Exception):
@@ -165,7 +168,11 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
         with transaction(url) as s:
             repo.upsert_answers(s, job_id, written)
             repo.upsert_evaluations(s, job_id, [st.frame.evaluation for st in steps if st.frame.evaluation is not None])
-            repo.save_trajectory(s, job_id, stage.state, k + len(batch))
+            tracked = k + len(batch)
+            if not isinstance(stage, TemporalStage) or last or (tracked - done) % TEMPORAL_CHECKPOINT_FRAMES == 0:
+                repo.save_trajectory(s, job_id, stage.state, tracked)
+            else:
+                repo.touch_trajectory(s, job_id, tracked)
     trajectory_seconds = time.perf_counter() - start
     with transaction(url) as s:
         answers = repo.answers(s, job_id)

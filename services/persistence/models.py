@@ -110,7 +110,10 @@ class Job(Base):
     frames, committed with their results: a redelivered trajectory task resumes there."""
     trajectory_blob: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
     """The temporal configurations' checkpoint (:func:`services.io.temporal.encode_temporal_state`), written
-    with ``trajectory_state`` (then null) after ``frames_tracked`` frames."""
+    instead of ``trajectory_state`` (then null) after ``checkpoint_frames`` frames."""
+    checkpoint_frames: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    """Frames behind the stored checkpoint (``frames_tracked`` is the progress: frames with committed
+    answers; null in jobs from before the temporal stage, whose checkpoint is at ``frames_tracked``)."""
 
 
 class JobChunk(Base):

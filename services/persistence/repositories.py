@@ -438,20 +438,23 @@ def evaluations(session: Session, job_id: int) -> list[FrameEvaluation] | None:
 def save_trajectory(
     session: Session, job_id: int, state: TrajectoryState | TemporalState, frames_tracked: int
 ) -> None:
-    """Checkpoint the trajectory stage (with the heartbeat) after ``frames_tracked`` frames."""
+    """Checkpoint the trajectory stage after ``frames_tracked`` frames (with the progress and the heartbeat)."""
     if isinstance(state, TemporalState):
         values: dict[str, Any] = {"trajectory_state": None, "trajectory_blob": encode_temporal_state(state)}
     else:
         values = {"trajectory_state": encode_state(state), "trajectory_blob": None}
     session.execute(
-        update(Job).where(Job.id == job_id).values(**values, frames_tracked=frames_tracked, heartbeat_at=utcnow())
+        update(Job)
+        .where(Job.id == job_id)
+        .values(**values, frames_tracked=frames_tracked, checkpoint_frames=frames_tracked, heartbeat_at=utcnow())
     )
 
 
 def trajectory_checkpoint(job: Job) -> tuple[TrajectoryState | TemporalState | None, int]:
     """Where a job's trajectory stage stands: its state (None before the first frame) and the frames behind it."""
+    done = int(job.frames_tracked if job.checkpoint_frames is None else job.checkpoint_frames)
     if job.trajectory_blob is not None:
-        return decode_temporal_state(job.trajectory_blob), int(job.frames_tracked)
+        return decode_temporal_state(job.trajectory_blob), done
     if job.trajectory_state is None:
         return None, 0
-    return decode_state(job.trajectory_state), int(job.frames_tracked)
+    return decode_state(job.trajectory_state), done

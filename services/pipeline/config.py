@@ -29,7 +29,8 @@ from services.io.likelihoods import read_likelihoods
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
 from services.temporal.config import TemporalConfig
-from services.temporal.motion import MotionModel, load_motion_model
+from services.io.motion_model import load_motion_model
+from services.temporal.motion import MotionModel
 from services.validation import ConfigError, check_fields, from_mapping, need, to_mapping
 from services.verify.config import VerifyConfig
 from services.verify.likelihood import Likelihoods
