@@ -43,7 +43,9 @@ def _unpose(d: dict[str, Any] | None) -> Pose3D | None:
         return None
     root = _array(d["root"], (3,))
     assert root is not None
-    return Pose3D(root=root, angles=_array(d["angles"], (13,)), joints=_array(d["joints"], (8, 3)), error_cm=d["error_cm"])
+    return Pose3D(
+        root=root, angles=_array(d["angles"], (13,)), joints=_array(d["joints"], (8, 3)), error_cm=d["error_cm"]
+    )
 
 
 def _answer(a: PersonAnswer) -> dict[str, Any]:

@@ -41,7 +41,7 @@ def resolve_config(
     likelihoods: str | os.PathLike[str] | None = None,
     motion: str | os.PathLike[str] | None = None,
 ) -> PipelineConfig:
-    """:func:`~services.pipeline.config.job_config` with the library, likelihoods and motion model read from their files.
+    """:func:`~services.pipeline.config.job_config` with the library, likelihoods and motion model read from files.
 
     Raises
     ------

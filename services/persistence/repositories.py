@@ -435,9 +435,7 @@ def evaluations(session: Session, job_id: int) -> list[FrameEvaluation] | None:
     return [FrameEvaluation(r.frame_index, r.truth, r.answered, r.false_answers) for r in rows]
 
 
-def save_trajectory(
-    session: Session, job_id: int, state: TrajectoryState | TemporalState, frames_tracked: int
-) -> None:
+def save_trajectory(session: Session, job_id: int, state: TrajectoryState | TemporalState, frames_tracked: int) -> None:
     """Checkpoint the trajectory stage after ``frames_tracked`` frames (with the progress and the heartbeat)."""
     if isinstance(state, TemporalState):
         values: dict[str, Any] = {"trajectory_state": None, "trajectory_blob": encode_temporal_state(state)}

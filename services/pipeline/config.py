@@ -26,10 +26,10 @@ from typing import Any, ClassVar
 
 from services.hypotheses.config import HypothesisConfig
 from services.io.likelihoods import read_likelihoods
+from services.io.motion_model import load_motion_model
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
 from services.temporal.config import TemporalConfig
-from services.io.motion_model import load_motion_model
 from services.temporal.motion import MotionModel
 from services.validation import ConfigError, check_fields, from_mapping, need, to_mapping
 from services.verify.config import VerifyConfig
@@ -293,7 +293,9 @@ def job_config(
     doc["motion"] = motion if motion is not None else load_motion_model()
     if name in TEMPORAL_NAMES and "keep" not in over.get("verify", {}):
         # the trellis holds every verified hypothesis, not only the few a single-frame answer needs
-        doc["verify"] = _merge(doc.get("verify", {}), {"keep": int(doc.get("verify", {}).get("max_hypotheses", 300))}, "verify.")
+        doc["verify"] = _merge(
+            doc.get("verify", {}), {"keep": int(doc.get("verify", {}).get("max_hypotheses", 300))}, "verify."
+        )
     if seed is not None:
         doc["seed"] = seed
     if library is not None:

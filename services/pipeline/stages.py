@@ -7,7 +7,8 @@ of the detections, and the image evidence that later stages verify against. Its 
 
 Stage 2 (:func:`trajectory_step`, and :class:`TrajectoryStage` over it) runs once per sequence,
 in frame order: it associates people across frames (track ids) and selects each person's answer
-per frame (for ``single``, the best verified hypothesis; the temporal configurations have their own stage 2 in :mod:`services.pipeline.temporal`),
+per frame (for ``single``, the best verified hypothesis; the temporal configurations have their
+own stage 2 in :mod:`services.pipeline.temporal`),
 emitting :class:`~services.pipeline.records.PersonAnswer` records as it goes.
 """
 
@@ -192,9 +193,7 @@ class Choice:
     predicted: bool = False
 
 
-def smoothed_pose(
-    pose: NDArray[np.float64], root: NDArray[np.float64], truth: NDArray[np.float64] | None
-) -> Pose3D:
+def smoothed_pose(pose: NDArray[np.float64], root: NDArray[np.float64], truth: NDArray[np.float64] | None) -> Pose3D:
     """A pose as an answer: its joints, and its Eq. 8 error (cm) against ``truth (8, 3)`` when given."""
     joints = np.asarray(forward_kinematics(pose, root)[0], dtype=np.float64)
     err = None if truth is None else float(joint_distance(joints, truth) * 100.0)
@@ -317,9 +316,7 @@ def trajectory_step(
         else None
         for p in people
     ]
-    answers, evaluation, _ = answer_frame(
-        index, ids, choices, roots, [int(p.candidates.total) for p in people], truth
-    )
+    answers, evaluation, _ = answer_frame(index, ids, choices, roots, [int(p.candidates.total) for p in people], truth)
     seconds = (time.perf_counter() - start) / max(len(people), 1)
     answers = [replace(a, seconds=seconds) for a in answers]
     new_state = TrajectoryState(

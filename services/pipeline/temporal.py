@@ -41,7 +41,7 @@ from services.pipeline.stages import Choice, GroundTruthFn, TrajectoryStage, ans
 from services.pipeline.track import associate
 from services.temporal.motion import MotionModel
 from services.temporal.sampling import predict
-from services.temporal.trellis import Nodes, TrackWindow, best_nodes, extend
+from services.temporal.trellis import Nodes, best_nodes, extend
 from services.verify import Measurer, observations, verify
 
 FloatArray = NDArray[np.float64]
@@ -308,7 +308,9 @@ def stage_two(
     return SingleFrameStage(config, groundtruth, state)
 
 
-def with_smoothed(answers: list[PersonAnswer], smoothed: tuple[PersonAnswer, ...] | list[PersonAnswer]) -> list[PersonAnswer]:
+def with_smoothed(
+    answers: list[PersonAnswer], smoothed: tuple[PersonAnswer, ...] | list[PersonAnswer]
+) -> list[PersonAnswer]:
     """``answers`` with each one that has a smoothed version replaced by it (keyed by frame and person)."""
     by_key = {(a.frame_index, a.person_id): a for a in smoothed}
     return [by_key.get((a.frame_index, a.person_id), a) for a in answers]

@@ -25,6 +25,12 @@ class TemporalConfig:
         Factor on the motion model's log-probabilities (Eq. 10) against the verification's
         log-likelihoods (Eq. 2): 1 is the paper's product of probabilities. Chosen on training
         sequences (``posetrellis bench temporal --sweep-weight``), never on the benchmark.
+    hypothesis_angle_std_deg : float
+        Error of a hypothesis's angles, degrees: the change between two hypotheses is the true change
+        (Eq. 10) plus both their errors (:func:`services.temporal.trellis.between_hypotheses`).
+        Chosen on training sequences.
+    hypothesis_root_std_m : float
+        Error of a hypothesis's root, metres.
     transition_floor : float or None
         Lower bound on a transition's log-probability (after the weight), nats: a robust floor, so that
         one detection far from every other cannot end a trajectory by itself; None: no floor.
@@ -44,6 +50,8 @@ class TemporalConfig:
     n_best: int = 500
     predictions: int = 200
     transition_weight: float = 1.0
+    hypothesis_angle_std_deg: float = 10.0
+    hypothesis_root_std_m: float = 0.04
     transition_floor: float | None = None
     max_gap_frames: int = 20
     root_measurement_std: float = 0.04
@@ -55,6 +63,8 @@ class TemporalConfig:
         need(self, self.n_best >= 1, "n_best", "a positive integer")
         need(self, self.predictions >= 0, "predictions", "a non-negative integer")
         need(self, self.transition_weight > 0, "transition_weight", "positive")
+        need(self, self.hypothesis_angle_std_deg >= 0, "hypothesis_angle_std_deg", "non-negative")
+        need(self, self.hypothesis_root_std_m >= 0, "hypothesis_root_std_m", "non-negative")
         need(self, self.max_gap_frames >= 0, "max_gap_frames", "a non-negative integer")
         need(self, self.root_measurement_std > 0, "root_measurement_std", "positive")
 

@@ -168,9 +168,7 @@ def predict(
         steps=int(frame - frames[-1]),
     )
     new_roots = mean + rng.standard_normal((k, 3)) * np.sqrt(var)
-    pp = sample_pose_predictions(
-        rng, motion, poses, frames_apart=ahead, check_collisions=config.check_collisions
-    )
+    pp = sample_pose_predictions(rng, motion, poses, frames_apart=ahead, check_collisions=config.check_collisions)
     counts = PredictionCounts(
         predicted=pp.n_in,
         kept=int(pp.poses.shape[0]),

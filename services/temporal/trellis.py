@@ -11,14 +11,14 @@ trajectory back over the window.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from services.temporal.config import TemporalConfig
 from services.temporal.list_viterbi import WindowState, best_paths, list_viterbi_step
-from services.temporal.motion import MotionModel
+from services.temporal.motion import Gaussian, MotionModel
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -47,7 +47,9 @@ class Nodes:
     def __post_init__(self) -> None:
         m = self.poses.shape[0]
         if self.poses.shape != (m, 13) or self.roots.shape != (m, 3):
-            raise ValueError(f"nodes need poses (M, 13) and roots (M, 3), got {self.poses.shape} and {self.roots.shape}")
+            raise ValueError(
+                f"nodes need poses (M, 13) and roots (M, 3), got {self.poses.shape} and {self.roots.shape}"
+            )
         if self.log_likelihood.shape != (m,) or self.predicted.shape != (m,):
             raise ValueError(
                 f"nodes need log_likelihood and predicted of shape ({m},), got "
@@ -103,12 +105,36 @@ class TrackWindow:
         return Nodes.empty()
 
 
+def between_hypotheses(motion: MotionModel, frames_apart: int, config: TemporalConfig) -> MotionModel:
+    """The motion model for the change between two *hypotheses* ``frames_apart`` frames apart.
+
+    Eq. 10 describes the change of the true pose. A hypothesis is the true pose plus its own error
+    (the library's discretisation, the verification's choice), so the change between two hypotheses
+    is the true change plus two independent errors: each group's covariance gains
+    ``2 sigma_e^2`` on its diagonal, with ``sigma_e`` :attr:`TemporalConfig.hypothesis_angle_std_deg`
+    (angles) and :attr:`TemporalConfig.hypothesis_root_std_m` (root). Without it, a hypothesis a
+    degree off its neighbour costs thousands of nats and the trellis follows whichever
+    trajectory is smoothest, not the one the images support.
+    """
+    m = motion.scaled(frames_apart)
+    e_angle = np.deg2rad(config.hypothesis_angle_std_deg) ** 2
+    e_root = config.hypothesis_root_std_m**2
+    if e_angle == 0 and e_root == 0:
+        return m
+    groups = {}
+    for name, g in m.groups.items():
+        e = e_root if name == "root" else e_angle
+        groups[name] = Gaussian(g.mean, g.cov + 2.0 * e * np.eye(g.mean.shape[0]), g.n)
+    return replace(m, groups=groups)
+
+
 def transition_log_prob(
     previous: Nodes, current: Nodes, frames_apart: int, motion: MotionModel, config: TemporalConfig
 ) -> FloatArray:
-    """``(M_prev, M)`` weighted, floored log-probabilities of moving from each previous node to each current one."""
-    t = motion.transition_log_prob(
-        previous.poses, previous.roots, current.poses, current.roots, frames_apart=frames_apart
+    """``(M_prev, M)`` weighted, floored log-probabilities of moving from each previous node to each current one
+    (:func:`between_hypotheses`)."""
+    t = between_hypotheses(motion, frames_apart, config).transition_log_prob(
+        previous.poses, previous.roots, current.poses, current.roots
     )
     t = config.transition_weight * np.asarray(t, dtype=np.float64)
     if config.transition_floor is not None:
@@ -151,6 +177,8 @@ def best_nodes(track: TrackWindow) -> IntArray:
     """``(L,)`` node index of the best trajectory in each window frame (-1 where the frame has none)."""
     paths, _, frames = best_paths(track.viterbi, 1)
     if frames.shape[0] != track.frames.shape[0] or not np.array_equal(frames, track.frames):
-        raise ValueError(f"track {track.track_id}: the List Viterbi's window {frames} is not the track's {track.frames}")
+        raise ValueError(
+            f"track {track.track_id}: the List Viterbi's window {frames} is not the track's {track.frames}"
+        )
     out: IntArray = np.asarray(paths[0], dtype=np.int64)
     return out

@@ -13,7 +13,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from services.body.model import forward_kinematics, joint_distance
+from services.body.model import forward_kinematics
 from services.io.temporal import decode_temporal_state, encode_temporal_state
 from services.pipeline.config import job_config
 from services.pipeline.records import (
@@ -44,7 +44,9 @@ def _truth_motion(n: int, start: np.ndarray, rng: np.random.Generator) -> tuple[
     return poses, roots
 
 
-def _person(pid: int, pose: np.ndarray, root: np.ndarray, flip_wins: bool, rng: np.random.Generator) -> PersonObservation:
+def _person(
+    pid: int, pose: np.ndarray, root: np.ndarray, flip_wins: bool, rng: np.random.Generator
+) -> PersonObservation:
     true = pose + rng.normal(0, 0.01, 13)
     turned = pose.copy()
     turned[0] = np.angle(np.exp(1j * (pose[0] + np.pi)))
@@ -83,7 +85,10 @@ def _rig():
 @pytest.fixture(scope="module")
 def sequence():
     rng = np.random.default_rng(7)
-    people = [_truth_motion(N_FRAMES, np.array([0.0, -1.0, 0.0]), rng), _truth_motion(N_FRAMES, np.array([0.0, 1.5, 0.0]), rng)]
+    people = [
+        _truth_motion(N_FRAMES, np.array([0.0, -1.0, 0.0]), rng),
+        _truth_motion(N_FRAMES, np.array([0.0, 1.5, 0.0]), rng),
+    ]
     flips = rng.random((N_FRAMES, 2)) < 0.35
     obs, truth = [], []
     for f in range(N_FRAMES):
