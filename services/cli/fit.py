@@ -70,9 +70,8 @@ def register(sub: Any) -> None:
     m.add_argument("--out", required=True, metavar="FILE", help="where to write the motion model JSON")
     m.add_argument(
         "--rates",
-        default=",".join(f"{r:g}" for r in _default_rates()),
         metavar="LIST",
-        help="frame rates of the frame-rate study, comma-separated (default %(default)s; empty: none)",
+        help="frame rates of the frame-rate study, comma-separated (default 5,7.5,10,15,20,30; empty: none)",
     )
     m.add_argument("--clip", action="append", metavar="NAME", help="fit on this training clip only (repeatable)")
     m.set_defaults(handler=_fit_motion)
@@ -214,15 +213,9 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
     return 0
 
 
-def _default_rates() -> tuple[float, ...]:
-    from services.temporal.training import DEFAULT_RATES
-
-    return DEFAULT_RATES
-
-
 def _motion_command(args: argparse.Namespace) -> str:
     parts = ["posetrellis", "fit", "motion", "--data", args.data, "--fps", f"{args.fps:g}", "--out", args.out]
-    parts += ["--rates", args.rates]
+    parts += ["--rates", args.rates]  # the rates used, also when they were the default
     for c in args.clip or []:
         parts += ["--clip", c]
     return shlex.join(parts)
@@ -231,8 +224,10 @@ def _motion_command(args: argparse.Namespace) -> str:
 def _fit_motion(args: argparse.Namespace) -> int:
     from services.io.motion_model import write_motion_model
     from services.temporal.motion import GROUP_NAMES, GROUPS
-    from services.temporal.training import fit_training_motion_model
+    from services.temporal.training import DEFAULT_RATES, fit_training_motion_model
 
+    if args.rates is None:
+        args.rates = ",".join(f"{r:g}" for r in DEFAULT_RATES)
     try:
         rates = [float(r) for r in args.rates.split(",") if r.strip()]
     except ValueError:

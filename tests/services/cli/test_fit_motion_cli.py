@@ -45,3 +45,12 @@ def test_benchmark_and_unknown_clips_are_refused(tmp_path, capsys):
         training_clip_paths(tmp_path, ["02_01.amc"])
     with pytest.raises(ValueError, match="no such folder"):
         training_clip_paths(tmp_path / "nowhere")
+
+
+def test_the_help_names_the_default_study_rates(capsys):
+    from services.temporal.training import DEFAULT_RATES
+
+    with pytest.raises(SystemExit):
+        main(["fit", "motion", "--help"])
+    rates = ",".join(f"{r:g}" for r in DEFAULT_RATES)
+    assert f"default {rates};" in " ".join(capsys.readouterr().out.split())
