@@ -1,8 +1,9 @@
 """Retargeting motion capture to the 13-DOF upper-body model plus root, and to a full-body track.
 
-The capture skeleton's joints are found by name (:data:`JOINT_ALIASES` covers Bandai Namco's,
-CMU's BVH and CMU's ASF naming, and the common Mixamo-like names). Angles are computed from joint
-*positions*, so rest-pose conventions, rotation orders and bone axes of the file do not matter:
+The capture skeleton's joints are found by its structure, names only settling what the tree
+leaves open (:mod:`services.motion.structure`), so Bandai Namco's, CMU's BVH and ASF, 3ds Max /
+MotionBuilder, Mixamo and unnamed skeletons all work. Angles are computed from joint *positions*,
+so rest-pose conventions, rotation orders and bone axes of the file do not matter:
 
 * torso: ``z`` from the hip-joint centre to the base of the neck, ``y`` from the right to the left
   shoulder joint (orthogonalised), ``x = y x z``; decomposed as ``Rz(phi) Ry(theta) Rx(psi)``.
@@ -20,13 +21,12 @@ Legs are kept as bone directions; see :class:`services.motion.track.BodyMotion`.
 
 from __future__ import annotations
 
-import re
-
 import numpy as np
 from numpy.typing import NDArray
 
 from services.body.model import rot_x, rot_y
 from services.motion.skeleton import MocapClip
+from services.motion.structure import JOINT_ALIASES, body_joints
 from services.motion.track import BodyMotion, clamp_to_limits, resample
 
 FloatArray = NDArray[np.float64]
@@ -35,80 +35,17 @@ TORSO_CENTRE_FRACTION = 0.52
 """Where the torso centre lies from the hip-joint centre (0) to the base of the neck (1): the
 model's proportions (hips 0.27 m below the centre, neck base 0.25 m above)."""
 
-_SIDE_WORDS = {"l": ("l", "left"), "r": ("r", "right")}
-
-JOINT_ALIASES: dict[str, tuple[str, ...]] = {
-    "shoulder": ("upperarm", "arm", "humerus"),
-    "elbow": ("lowerarm", "forearm", "radius", "elbow"),
-    "wrist": ("wrist", "hand"),
-    "hip": ("upperleg", "upleg", "femur", "thigh", "hip"),
-    "knee": ("lowerleg", "leg", "tibia", "calf", "shin", "knee"),
-    "ankle": ("foot", "ankle"),
-    "toe": ("toes", "toebase", "toe"),
-}
-"""Base names of sided joints; a file's name matches with a side word (``l``/``left``,
-``r``/``right``) before or after it, separated or not (``UpperArm_L``, ``LeftArm``, ``lhumerus``)."""
-
-_CENTRAL: dict[str, tuple[str, ...]] = {"neck": ("neck", "lowerneck", "neck_01", "neck01"), "head": ("head",)}
-
-
-def _clean(name: str) -> str:
-    return name.split(":")[-1].split("|")[-1].lower()
-
 
 def find_joints(clip: MocapClip) -> dict[str, int]:
     """Indices of the joints retargeting needs, by semantic name.
 
-    Returns a dict with ``neck, head, head_top`` and ``{l,r}_{shoulder,elbow,wrist,hand_tip,hip,knee,
-    ankle,toe}``.
+    Found from the skeleton's structure, names only settling what it leaves open (left and right
+    where the names say, twist joints, a hand without branching fingers); see
+    :mod:`services.motion.structure`.
 
-    Raises
-    ------
-    ValueError
-        Naming the clip and the joints that could not be found.
+    The keys and the refusal are those of :func:`services.motion.structure.body_joints`.
     """
-    names = [_clean(n) for n in clip.joint_names]
-    found: dict[str, int] = {}
-    for side, words in _SIDE_WORDS.items():
-        for sem, bases in JOINT_ALIASES.items():
-            for base in bases:
-                pats = [rf"^{w}[_\.\- ]?{base}$" for w in words] + [rf"^{base}[_\.\- ]?{w}$" for w in words]
-                idx = next((i for i, n in enumerate(names) if any(re.match(p, n) for p in pats)), None)
-                if idx is not None:
-                    found[f"{side}_{sem}"] = idx
-                    break
-    for sem, cands in _CENTRAL.items():
-        idx = next((names.index(c) for c in cands if c in names), None)
-        if idx is not None:
-            found[sem] = idx
-    missing = [
-        k
-        for k in (
-            "neck",
-            "head",
-            *(f"{s}_{j}" for s in "lr" for j in ("shoulder", "elbow", "wrist", "hip", "knee", "ankle", "toe")),
-        )
-        if k not in found
-    ]
-    if missing:
-        raise ValueError(
-            f"{clip.name}: cannot find joints {', '.join(missing)} in the skeleton "
-            f"(joints: {', '.join(clip.joint_names)})"
-        )
-    children: dict[int, list[int]] = {}
-    for j, p in enumerate(clip.parents):
-        children.setdefault(p, []).append(j)
-
-    def tip(j: int) -> int:
-        # follow the first child chain to its end: the end site beyond a joint
-        while children.get(j):
-            j = children[j][0]
-        return j
-
-    found["head_top"] = tip(found["head"])
-    found["l_hand_tip"] = tip(found["l_wrist"])
-    found["r_hand_tip"] = tip(found["r_wrist"])
-    return found
+    return body_joints(clip.joint_names, clip.parents, clip.positions, clip.name)
 
 
 def resample_clip(clip: MocapClip, fps: float) -> tuple[FloatArray, FloatArray]:
@@ -211,7 +148,7 @@ def retarget(clip: MocapClip, fps: float = 20.0) -> BodyMotion:
     Raises
     ------
     ValueError
-        If the skeleton lacks a needed joint (the message names it).
+        If the skeleton's arms, legs or head cannot be found (the message names its joints).
     """
     j = find_joints(clip)
     pos, rot = resample_clip(clip, fps)

@@ -11,7 +11,8 @@ Unit detection: the skeleton's span (the diagonal of its joints' bounding box, m
 frames) is compared with a typical adult's stature (1.7 m) for each candidate unit (metres,
 centimetres, millimetres, inches and the CMU ASF unit of 1/0.45 inch); the unit whose span lies
 closest in log scale wins. Up axis: the
-file axis along which the head lies above the median joint on average over the clip.
+file axis along which the head lies above the median joint on average over the clip (the head by
+name, else by the skeleton's structure).
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
+
+from services.motion.structure import head_joint
 
 FloatArray = NDArray[np.float64]
 
@@ -172,11 +175,20 @@ def axis_change(up: str) -> FloatArray:
     return A if sign > 0 else np.diag([1.0, -1.0, -1.0]) @ A
 
 
-def detect_up(positions: FloatArray, joint_names: tuple[str, ...]) -> str:
-    """The file axis along which head-like joints lie above the root, on average over frames."""
+def detect_up(positions: FloatArray, joint_names: tuple[str, ...], parents: tuple[int, ...] | None = None) -> str:
+    """The file axis along which the head lies above the median joint, on average over frames.
+
+    The head is the first joint named like one; without such a name, the head found from the
+    skeleton's structure (:func:`services.motion.structure.head_joint`, where ``parents`` are
+    given), else the joint farthest from the root in the first frame.
+    """
     names = [n.lower() for n in joint_names]
     heads = [i for i, n in enumerate(names) if "head" in n]
-    top = heads[0] if heads else int(np.argmax(np.linalg.norm(positions[0] - positions[0, 0], axis=1)))
+    top = heads[0] if heads else None
+    if top is None and parents is not None:
+        top = head_joint(joint_names, parents, positions)
+    if top is None:
+        top = int(np.argmax(np.linalg.norm(positions[0] - positions[0, 0], axis=1)))
     # the median joint stays near the pelvis, even where a file's root joint stays behind at the origin
     v = (positions[:, top] - np.median(positions, axis=1)).mean(axis=0)
     k = int(np.argmax(np.abs(v)))
@@ -216,7 +228,7 @@ def to_world(
         scale = unit_scale
         unit = next((u for u, s in UNITS.items() if abs(s - scale) < 1e-9 * max(1.0, s)), f"{scale:g} m")
     positions, rotations = drop_rest_frame(positions, rotations, parents)
-    up = detect_up(positions, joint_names)
+    up = detect_up(positions, joint_names, parents)
     if abs(fps - round(fps)) < 1e-3 * fps:
         fps = float(round(fps))
     A = axis_change(up)

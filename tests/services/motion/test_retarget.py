@@ -76,7 +76,7 @@ def test_missing_joints_are_named():
     clip = MocapClip(
         "odd", "bvh", ("a", "b"), (-1, 0), np.zeros((2, 2, 3)), np.tile(np.eye(3), (2, 2, 1, 1)), 30.0, "m", "+z"
     )
-    with pytest.raises(ValueError, match="cannot find joints neck, head"):
+    with pytest.raises(ValueError, match=r"odd: cannot find the arms .*\(joints: a, b\)"):
         find_joints(clip)
 
 
