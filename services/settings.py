@@ -39,6 +39,9 @@ class Settings(BaseSettings):
     """A queued task whose chunk has made no progress for this long is sent again (lost messages)."""
     task_retries: int = 5
     """How often a task is retried after a transient error (connection lost, database restarting)."""
+    trajectory_checkpoint_frames: int = Field(default=25, ge=1)
+    """The temporal configurations' trajectory stage stores its whole state (tens of MB per person at
+    N = 500) every this many frames; answers are committed every 5 frames regardless."""
 
     def model_post_init(self, __context: object) -> None:
         home = Path(os.path.expanduser(str(self.home)))

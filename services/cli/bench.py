@@ -26,11 +26,21 @@ def _extra_benchmarks() -> list[Any]:
         bench_motion,
         bench_preprocess,
         bench_scale,
+        bench_temporal,
         bench_trellis,
         bench_verify,
     )
 
-    return [bench_preprocess, bench_hypotheses, bench_verify, bench_evidence, bench_scale, bench_trellis, bench_motion]
+    return [
+        bench_preprocess,
+        bench_hypotheses,
+        bench_verify,
+        bench_evidence,
+        bench_scale,
+        bench_trellis,
+        bench_motion,
+        bench_temporal,
+    ]
 
 
 def _register_render(bsub: Any) -> None:

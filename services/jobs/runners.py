@@ -30,9 +30,6 @@ from services.settings import Settings
 
 RESULT_BATCH_FRAMES = 5
 """The trajectory worker commits results (and progress) every this many frames."""
-TEMPORAL_CHECKPOINT_FRAMES = 25
-"""The temporal configurations' checkpoint (tens of MB per person at N = 500) is written every this many
-frames; a redelivered task recomputes the frames after it, which gives the same answers."""
 
 
 class JobFailed(Exception):
@@ -169,7 +166,11 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
             repo.upsert_answers(s, job_id, written)
             repo.upsert_evaluations(s, job_id, [st.frame.evaluation for st in steps if st.frame.evaluation is not None])
             tracked = k + len(batch)
-            if not isinstance(stage, TemporalStage) or last or (tracked - done) % TEMPORAL_CHECKPOINT_FRAMES == 0:
+            if (
+                not isinstance(stage, TemporalStage)
+                or last
+                or (tracked - done) % settings.trajectory_checkpoint_frames == 0
+            ):
                 repo.save_trajectory(s, job_id, stage.state, tracked)
             else:
                 repo.touch_trajectory(s, job_id, tracked)

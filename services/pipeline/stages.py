@@ -49,7 +49,7 @@ GroundTruthFn = Callable[[int], Mapping[int, NDArray[np.float64]]]
 _MEASURERS: dict[VerifyConfig, Measurer] = {}
 
 
-def _measurer(config: PipelineConfig) -> Measurer:
+def measurer_for(config: PipelineConfig) -> Measurer:
     """One measurer (its mesh) per process and verification configuration."""
     key = config.verify
     if key not in _MEASURERS:
@@ -102,7 +102,7 @@ def detect_frame(
             _person_record(fp, p.id, rig, config, Candidates.empty(), Hypotheses.empty(), None) for p in fp.people
         )
     cands = generate_candidates(fp, rig, library, config.hypotheses)
-    measurer = _measurer(config)
+    measurer = measurer_for(config)
     m = config.verify.max_hypotheses
     people = []
     for person in fp.people:

@@ -37,7 +37,14 @@ from services.pipeline.records import (
     Track,
     TrajectoryState,
 )
-from services.pipeline.stages import Choice, GroundTruthFn, TrajectoryStage, answer_frame, smoothed_pose
+from services.pipeline.stages import (
+    Choice,
+    GroundTruthFn,
+    TrajectoryStage,
+    answer_frame,
+    measurer_for,
+    smoothed_pose,
+)
 from services.pipeline.track import associate
 from services.temporal.motion import MotionModel
 from services.temporal.sampling import predict
@@ -75,10 +82,10 @@ def _finalize(track: Track, upto: int | None) -> tuple[Track, list[PersonAnswer]
             keep.append(p)
             continue
         k = where.get(f)
-        node = -1 if k is None else int(best[k])
-        if node < 0:
+        if k is None or best[k] < 0:
             out.append(p.answer)
             continue
+        node = int(best[k])
         n = track.window.nodes[k]
         out.append(replace(p.answer, smoothed=smoothed_pose(n.poses[node], n.roots[node], p.truth)))
     return replace(track, pending=tuple(keep)), out
@@ -216,18 +223,6 @@ def temporal_finish(state: TemporalState) -> tuple[TemporalState, tuple[PersonAn
     return replace(state, tracks=tuple(tracks)), tuple(out)
 
 
-_MEASURERS: dict[object, Measurer] = {}
-
-
-def _measurer(config: PipelineConfig) -> Measurer:
-    key = config.verify
-    if key not in _MEASURERS:
-        if len(_MEASURERS) >= 8:
-            _MEASURERS.clear()
-        _MEASURERS[key] = Measurer(config.verify)
-    return _MEASURERS[key]
-
-
 class TemporalStage:
     """The temporal stage as a stateful consumer of frames: a thin wrapper over :func:`temporal_step`.
 
@@ -256,7 +251,7 @@ class TemporalStage:
         self.rig = rig
         self.groundtruth = groundtruth
         self.motion = config.motion.at_fps(float(rig.fps)) if rig.fps else config.motion
-        self.measurer = _measurer(config)
+        self.measurer = measurer_for(config)
         self.state = state if state is not None else TemporalState()
 
     def step(self, observation: FrameObservation) -> TemporalStep:

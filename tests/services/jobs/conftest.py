@@ -68,7 +68,11 @@ class Deployment:
         return env
 
     def start_worker(
-        self, concurrency: int = 1, queues: str = "frames,trajectory", beat: bool = False
+        self,
+        concurrency: int = 1,
+        queues: str = "frames,trajectory",
+        beat: bool = False,
+        env: dict[str, str] | None = None,
     ) -> subprocess.Popen[bytes]:
         k = len(self.procs)
         log = self.log_dir / f"worker{k}.log"
@@ -94,7 +98,12 @@ class Deployment:
             cmd += ["--beat", "--schedule", str(self.log_dir / f"beat{k}")]
         with log.open("wb") as fh:
             proc = subprocess.Popen(
-                cmd, env=self.env(), stdout=fh, stderr=subprocess.STDOUT, cwd=REPO, start_new_session=True
+                cmd,
+                env={**self.env(), **(env or {})},
+                stdout=fh,
+                stderr=subprocess.STDOUT,
+                cwd=REPO,
+                start_new_session=True,
             )
         self.procs.append(proc)
         deadline = time.monotonic() + 60
@@ -163,6 +172,19 @@ class Deployment:
                 children = Path(f"/proc/{p.pid}/task/{p.pid}/children").read_text().split()
                 names |= {f"{host}:{pid}" for pid in children}
         return names
+
+    def pool_pids(self, worker: subprocess.Popen[bytes]) -> list[int]:
+        """Pids of one worker's pool processes."""
+        return [int(x) for x in Path(f"/proc/{worker.pid}/task/{worker.pid}/children").read_text().split()]
+
+    def job(self, job_id: int) -> Any:
+        """The job's row, as committed now (detached: attributes read inside the transaction)."""
+        with transaction(self.settings.database_url) as s:
+            job = repo.get_job(s, job_id)
+            assert job is not None
+            _ = (job.status, job.checkpoint_frames, job.frames_tracked, job.trajectory_blob is not None)
+            s.expunge(job)
+            return job
 
     def chunks(self, job_id: int) -> list[Any]:
         with transaction(self.settings.database_url) as s:

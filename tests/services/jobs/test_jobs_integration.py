@@ -193,3 +193,47 @@ def test_run_refuses_configurations_that_do_not_exist_yet(tmp_path, scene):
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "not available yet" in done.stderr
     assert not (tmp_path / "r.json").exists()
+
+
+def test_a_temporal_job_killed_mid_window_gives_the_undisturbed_result(redis_pg, scene, tiny_library_path):
+    """s-det-pred: the trajectory worker is killed after its first checkpoint; the redelivered task resumes
+    there, recomputes the frames after it (drawing the same predictions) and the result is the direct run's."""
+    from services.hypotheses import load_library
+
+    config = job_config(
+        "s-det-pred",
+        {
+            "preprocess": {"warmup_frames": 3, "seed_median_frames": 6},
+            "verify": {"max_hypotheses": 40},
+            "temporal": {"window": 6, "n_best": 50, "predictions": 20},
+        },
+        chunk_size=6,
+        library=library_ref(tiny_library_path),
+    )
+    with open_sequence(scene) as seq:
+        reference = run_direct(seq, config, library=load_library(tiny_library_path))
+    redis_pg.start_worker(queues="frames")
+    trajectory = redis_pg.start_worker(
+        queues="trajectory", beat=True, env={"POSETRELLIS_TRAJECTORY_CHECKPOINT_FRAMES": "5"}
+    )
+    job_id = redis_pg.submit(scene, config)
+    killed = False
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        job = redis_pg.job(job_id)
+        if job.checkpoint_frames and 0 < job.checkpoint_frames < FRAMES and job.trajectory_blob is not None:
+            for pid in redis_pg.pool_pids(trajectory):
+                os.kill(pid, signal.SIGKILL)
+            killed = True
+            break
+        if job.status in ("done", "failed"):
+            break
+        time.sleep(0.05)
+    assert killed, "the trajectory stage was not seen between checkpoints"
+    status = redis_pg.wait(job_id, timeout=400)
+    assert status["status"] == "done", status["error"]
+    doc = redis_pg.result(job_id)
+    assert comparable(doc) == comparable(reference)
+    people = [p for f in doc["frames"] for p in f["people"]]
+    assert people and all(p["smoothed"] is not None for p in people if p["joints"] is not None)
+    assert doc["config"]["name"] == "s-det-pred" and doc["config"]["motion"]["provenance"]["clips"]

@@ -70,9 +70,39 @@ def test_bad_overrides_are_refused_naming_the_field(overrides, message):
 
 
 def test_unknown_configuration_names_are_refused():
-    with pytest.raises(ValueError, match="unknown configuration 'bogus'; expected one of s-det"):
+    with pytest.raises(ValueError, match="unknown configuration 'bogus'; expected one of single, s-det, s-det-pred"):
         job_config("bogus")
-    assert set(CONFIG_NAMES) >= {"single", "papf"}
+    assert CONFIG_NAMES == ("single", "s-det", "s-det-pred", "st-det-pred", "papf")
+
+
+def test_the_temporal_configurations_need_a_library_and_keep_every_verified_hypothesis():
+    c = job_config("s-det-pred")
+    assert c.temporal_stage and c.predicts and c.verify.keep == c.verify.max_hypotheses == 300
+    assert job_config("s-det").temporal_stage and not job_config("s-det").predicts
+    assert not job_config("single").temporal_stage and job_config("single").verify.keep == 20
+    assert job_config("s-det", {"verify": {"keep": 50}}).verify.keep == 50
+    with pytest.raises(ValueError, match=r"'s-det' chooses among verified hypotheses over time and needs an exemplar"):
+        job_config("s-det").check_available()
+    with pytest.raises(ValueError, match="'st-det-pred' needs the texture stage"):
+        job_config("st-det-pred").check_available()
+    with pytest.raises(ValueError, match=r"temporal\.window must be an integer of at least 2"):
+        job_config("s-det", {"temporal": {"window": 1}})
+
+
+def test_the_configuration_stores_the_motion_model_and_the_temporal_parameters():
+    c = job_config("s-det-pred", {"temporal": {"predictions": 50}})
+    d = c.to_dict()
+    assert d["temporal"]["predictions"] == 50 and d["motion"]["provenance"]["clips"]
+    back = PipelineConfig.from_dict(d)
+    assert back.temporal == c.temporal and back.name == "s-det-pred"
+    assert back.motion.to_dict() == c.motion.to_dict()
+
+
+def test_results_stored_before_the_temporal_stage_read_back_as_single():
+    old = job_config("single").to_dict()
+    del old["temporal"], old["motion"]
+    old["name"] = "s-det"
+    assert PipelineConfig.from_dict(old).name == "single"
 
 
 def test_the_pre_processing_scale_carries_over_to_hypothesis_generation():
