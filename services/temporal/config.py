@@ -31,6 +31,11 @@ class TemporalConfig:
         Chosen on training sequences.
     hypothesis_root_std_m : float
         Error of a hypothesis's root, metres.
+    body_frame_root : bool
+        Take the root's horizontal change in the body's frame (forward, left;
+        :meth:`services.temporal.motion.MotionModel.body_frame_log_ratio`) instead of Eq. 10's
+        isotropic one: people walk forwards, so a trajectory of poses turned by 180 degrees moves
+        backwards. Beyond the paper; chosen on training sequences.
     transition_floor : float or None
         Lower bound on a transition's log-probability (after the weight), nats: a robust floor, so that
         one detection far from every other cannot end a trajectory by itself; None: no floor.
@@ -52,6 +57,7 @@ class TemporalConfig:
     transition_weight: float = 1.0
     hypothesis_angle_std_deg: float = 10.0
     hypothesis_root_std_m: float = 0.04
+    body_frame_root: bool = True
     transition_floor: float | None = None
     max_gap_frames: int = 20
     root_measurement_std: float = 0.04

@@ -153,6 +153,11 @@ class MotionModel:
     exponents: dict[str, float] = field(default_factory=lambda: dict.fromkeys(GROUPS, 2.0))
     root_process_std: FloatArray = field(default_factory=lambda: np.array([1.0, 0.3]))
     provenance: dict[str, Any] = field(default_factory=dict)
+    root_body: Gaussian | None = None
+    """The root's horizontal change in the body's own frame (forward, to the left), metres per frame
+    interval, from the heading of the earlier pose: people walk forwards, seldom sideways or
+    backwards, which tells a pose from the same pose turned by 180 degrees. Used by
+    :meth:`body_frame_log_ratio`; None in models fitted without it."""
     _w: _Whitening = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -170,6 +175,8 @@ class MotionModel:
             a = self.exponents[g]
             if not (np.isfinite(a) and 0 < a <= 3):
                 raise ValueError(f"exponent of {g!r} must lie in (0, 3], got {a!r}")
+        if self.root_body is not None and self.root_body.mean.shape != (2,):
+            raise ValueError(f"root_body must have 2 components (forward, left), got {self.root_body.mean.shape[0]}")
         q = np.array(self.root_process_std, dtype=np.float64).reshape(-1)
         if q.shape != (2,) or not np.all(np.isfinite(q)) or np.any(q <= 0):
             raise ValueError(f"root_process_std must be 2 positive numbers (horizontal, vertical), got {q}")
@@ -198,7 +205,8 @@ class MotionModel:
         if r == 1.0:
             return self
         groups = {g: self.groups[g].scaled(r, self.exponents[g]) for g in GROUPS}
-        return replace(self, fps=self.fps / r, groups=groups)
+        body = None if self.root_body is None else self.root_body.scaled(r, self.exponents["root"])
+        return replace(self, fps=self.fps / r, groups=groups, root_body=body)
 
     def at_fps(self, fps: float) -> MotionModel:
         """The model for frame-to-frame changes at another frame rate (the stored exponents' law)."""
@@ -240,6 +248,39 @@ class MotionModel:
         Pa, Xa = as_poses(poses_a, roots_a)
         Pb, Xb = as_poses(poses_b, roots_b)
         return _pair_log_prob(self.scaled(frames_apart, fps), Pa, Xa, Pb, Xb)
+
+    def body_frame_log_ratio(
+        self,
+        poses_a: ArrayLike,
+        roots_a: ArrayLike,
+        roots_b: ArrayLike,
+        frames_apart: int = 1,
+        fps: float | None = None,
+    ) -> FloatArray:
+        """``(A, B)`` nats to add to :meth:`transition_log_prob` to take the root's horizontal change in the body frame.
+
+        Eq. 10's root term treats the horizontal change as isotropic, ``N(0, h I)`` in the world; this
+        is ``log N(R(-phi_a) d; root_body) - log N(d; 0, h I)`` with ``d`` the horizontal change
+        from ``a`` to ``b`` and ``phi_a`` the heading of ``a``: added to Eq. 10 it replaces the
+        isotropic horizontal term by :attr:`root_body`. Zero where the model has no ``root_body``.
+        """
+        Pa, Xa = as_poses(poses_a, roots_a)
+        Xb = np.asarray(roots_b, dtype=np.float64).reshape(-1, 3)
+        m = self.scaled(frames_apart, fps)
+        if m.root_body is None:
+            return np.zeros((Pa.shape[0], Xb.shape[0]))
+        h = float(m.groups["root"].cov[0, 0])
+        dx = Xb[None, :, 0] - Xa[:, None, 0]
+        dy = Xb[None, :, 1] - Xa[:, None, 1]
+        c, s_ = np.cos(Pa[:, 0])[:, None], np.sin(Pa[:, 0])[:, None]
+        f = c * dx + s_ * dy - m.root_body.mean[0]
+        lat = -s_ * dx + c * dy - m.root_body.mean[1]
+        inv = np.linalg.inv(m.root_body.cov)
+        q = inv[0, 0] * f * f + 2.0 * inv[0, 1] * f * lat + inv[1, 1] * lat * lat
+        body = -0.5 * q - 0.5 * float(np.linalg.slogdet(2 * np.pi * m.root_body.cov)[1])
+        iso = -0.5 * (dx * dx + dy * dy) / h - np.log(2 * np.pi * h)
+        out: FloatArray = body - iso
+        return out
 
     def delta_log_prob(self, pose_deltas: ArrayLike, root_deltas: ArrayLike) -> FloatArray:
         """``(N,)`` log densities of changes ``(N, 13)`` radians and ``(N, 3)`` metres (the heading change wrapped)."""
@@ -294,6 +335,7 @@ class MotionModel:
             "components": {g: list(GROUP_NAMES[g]) for g in GROUPS},
             "exponents": dict(self.exponents),
             "root_process_std": self.root_process_std.tolist(),
+            "root_body": None if self.root_body is None else self.root_body.to_dict(),
             "provenance": self.provenance,
         }
 
@@ -313,6 +355,7 @@ class MotionModel:
             exponents={str(g): float(v) for g, v in exponents.items()},
             root_process_std=np.asarray(d.get("root_process_std", []), dtype=np.float64),
             provenance=dict(d.get("provenance") or {}),
+            root_body=None if d.get("root_body") is None else Gaussian.from_dict(d["root_body"]),
         )
 
     def summary(self) -> dict[str, list[float]]:
@@ -503,6 +546,7 @@ def fit_deltas(
     exponents: Mapping[str, float] | None = None,
     root_process_std: ArrayLike = (1.0, 0.3),
     provenance: Mapping[str, Any] | None = None,
+    headings: ArrayLike | None = None,
 ) -> MotionModel:
     """The maximum-likelihood motion model of frame-to-frame changes.
 
@@ -516,6 +560,9 @@ def fit_deltas(
     root_deltas : (N, 3) float array, metres
     fps : float, Hz
         The frame rate of the changes.
+    headings : (N,) float array, radians, optional
+        The torso heading at the start of each change: with it, ``root_body`` (the horizontal change
+        in the body frame, forward and left) is fitted too (sample mean and covariance).
     """
     D = np.asarray(pose_deltas, dtype=np.float64)
     R = np.asarray(root_deltas, dtype=np.float64)
@@ -538,12 +585,21 @@ def fit_deltas(
         "head": _ml_gaussian(D[:, HEAD], "head"),
         "arm": _ml_gaussian(arms, "arm"),
     }
+    body = None
+    if headings is not None:
+        phi = np.asarray(headings, dtype=np.float64).reshape(-1)
+        if phi.shape != (n,):
+            raise ValueError(f"headings must be ({n},) radians, one per change, got {phi.shape}")
+        c, s_ = np.cos(phi), np.sin(phi)
+        fl = np.stack([c * R[:, 0] + s_ * R[:, 1], -s_ * R[:, 0] + c * R[:, 1]], axis=1)
+        body = _ml_gaussian(fl, "root (body frame)")
     return MotionModel(
         fps=float(fps),
         groups=groups,
         exponents=dict(exponents) if exponents is not None else dict.fromkeys(GROUPS, 2.0),
         root_process_std=np.asarray(root_process_std, dtype=np.float64),
         provenance=dict(provenance or {}),
+        root_body=body,
     )
 
 
@@ -580,7 +636,7 @@ def fit_motion_model(
         raise ValueError("no motions to fit")
     if roots is not None and len(roots) != len(motions):
         raise ValueError(f"give one root trajectory per motion ({len(motions)}), got {len(roots)}")
-    ds, rs, trajectories = [], [], []
+    ds, rs, hs, trajectories = [], [], [], []
     for i, m in enumerate(motions):
         if abs(m.fps - fps) > 1e-9:
             raise ValueError(f"motion {m.name!r} is at {m.fps:g} fps, not {fps:g}: retarget or resample it first")
@@ -591,6 +647,7 @@ def fit_motion_model(
         d, r = motion_deltas(m.angles, X)
         ds.append(d)
         rs.append(r)
+        hs.append(np.asarray(m.angles, dtype=np.float64)[:-1, 0])
     if not ds:
         raise ValueError("no motion has two frames")
     prov = dict(provenance or {})
@@ -605,6 +662,7 @@ def fit_motion_model(
         exponents=exponents,
         root_process_std=fit_process_std(trajectories, 1.0 / fps),
         provenance=prov,
+        headings=np.concatenate(hs),
     )
 
 

@@ -131,4 +131,5 @@ def fit_training_motion_model(
         exponents=exponents,
         root_process_std=main.root_process_std,
         provenance=prov,
+        root_body=main.root_body,
     )

@@ -125,7 +125,10 @@ def between_hypotheses(motion: MotionModel, frames_apart: int, config: TemporalC
     for name, g in m.groups.items():
         e = e_root if name == "root" else e_angle
         groups[name] = Gaussian(g.mean, g.cov + 2.0 * e * np.eye(g.mean.shape[0]), g.n)
-    return replace(m, groups=groups)
+    body = m.root_body
+    if body is not None:
+        body = Gaussian(body.mean, body.cov + 2.0 * e_root * np.eye(2), body.n)
+    return replace(m, groups=groups, root_body=body)
 
 
 def transition_log_prob(
@@ -133,9 +136,10 @@ def transition_log_prob(
 ) -> FloatArray:
     """``(M_prev, M)`` weighted, floored log-probabilities of moving from each previous node to each current one
     (:func:`between_hypotheses`)."""
-    t = between_hypotheses(motion, frames_apart, config).transition_log_prob(
-        previous.poses, previous.roots, current.poses, current.roots
-    )
+    m = between_hypotheses(motion, frames_apart, config)
+    t = m.transition_log_prob(previous.poses, previous.roots, current.poses, current.roots)
+    if config.body_frame_root:
+        t = t + m.body_frame_log_ratio(previous.poses, previous.roots, current.roots)
     t = config.transition_weight * np.asarray(t, dtype=np.float64)
     if config.transition_floor is not None:
         t = np.maximum(t, config.transition_floor)

@@ -241,3 +241,48 @@ def test_the_packaged_model_was_fitted_on_training_clips_only():
     stds = m.summary()
     assert 0.005 < stds["root"][0] < 0.2 and 0.1 < stds["arm"][0] < 20.0
     assert all(1.0 <= m.exponents[g] <= 2.2 for g in GROUPS)
+
+
+def test_the_body_frame_root_term_replaces_the_isotropic_horizontal_one(model, rng):
+    from dataclasses import replace
+
+    body = Gaussian(np.array([0.03, 0.001]), np.array([[0.04**2, 0.0001], [0.0001, 0.01**2]]))
+    m = replace(model, root_body=body)
+    Pa, Xa, Pb, Xb = _pairs(rng)
+    got = m.body_frame_log_ratio(Pa, Xa, Xb)
+    h = m.groups["root"].cov[0, 0]
+    for i in range(len(Pa)):
+        c, s = np.cos(Pa[i, 0]), np.sin(Pa[i, 0])
+        for j in range(len(Xb)):
+            d = Xb[j, :2] - Xa[i, :2]
+            local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+            want = multivariate_normal.logpdf(local, body.mean, body.cov) - multivariate_normal.logpdf(
+                d, np.zeros(2), h * np.eye(2)
+            )
+            assert got[i, j] == pytest.approx(want, abs=1e-9)
+    # a step forwards beats the same step backwards, which is what tells a turned pose apart
+    forward = np.array([[0.0, 0.0, 0.0]])
+    step = np.array([[0.03, 0.0, 0.0]])
+    facing = np.zeros((1, 13))
+    turned = facing.copy()
+    turned[0, 0] = np.pi
+    assert m.body_frame_log_ratio(facing, forward, step)[0, 0] > m.body_frame_log_ratio(turned, forward, step)[0, 0] + 1
+    assert np.all(model.body_frame_log_ratio(Pa, Xa, Xb) == 0.0), "no body-frame fit: no change"
+
+
+def test_the_body_frame_fit_recovers_a_forward_walk(rng):
+    n = 4000
+    phi = rng.uniform(-np.pi, np.pi, n)
+    fwd = 0.03 + 0.01 * rng.normal(size=n)
+    lat = 0.004 * rng.normal(size=n)
+    R = np.stack([np.cos(phi) * fwd - np.sin(phi) * lat, np.sin(phi) * fwd + np.cos(phi) * lat, np.zeros(n)], 1)
+    R[:, 2] = 0.001 * rng.normal(size=n)
+    D = 0.01 * rng.normal(size=(n, 13))
+    m = fit_deltas(D, R, 20.0, headings=phi)
+    assert m.root_body is not None
+    assert m.root_body.mean == pytest.approx([0.03, 0.0], abs=1e-3)
+    assert np.sqrt(np.diag(m.root_body.cov)) == pytest.approx([0.01, 0.004], rel=0.05)
+    back = MotionModel.from_dict(json.loads(json.dumps(m.to_dict())))
+    assert np.array_equal(back.root_body.mean, m.root_body.mean)
+    assert m.scaled(2).root_body.mean == pytest.approx(2 * m.root_body.mean)
+    assert load_motion_model().root_body is not None
