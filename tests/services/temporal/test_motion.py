@@ -248,7 +248,7 @@ def test_the_body_frame_root_term_replaces_the_isotropic_horizontal_one(model, r
 
     body = Gaussian(np.array([0.03, 0.001]), np.array([[0.04**2, 0.0001], [0.0001, 0.01**2]]))
     m = replace(model, root_body=body)
-    Pa, Xa, Pb, Xb = _pairs(rng)
+    Pa, Xa, _, Xb = _pairs(rng)
     got = m.body_frame_log_ratio(Pa, Xa, Xb)
     h = m.groups["root"].cov[0, 0]
     for i in range(len(Pa)):
