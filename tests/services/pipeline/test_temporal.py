@@ -176,3 +176,32 @@ def test_stage_two_picks_the_stage_of_the_configuration_and_refuses_the_wrong_ch
         TemporalStage(job_config("single"), rig)
     with pytest.raises(ValueError, match="its own checkpoint"):
         stage_two(job_config("single"), rig, None, TemporalState())
+
+
+def test_two_people_crossing_keep_their_identities(config):
+    """Two people walk towards each other on lines 0.4 m apart and pass; each track stays with its person."""
+    rng = np.random.default_rng(11)
+    n = 40
+    t = np.arange(n) / FPS
+    a_roots = np.stack([-1.0 + 1.0 * t, np.full(n, -0.2), np.full(n, 1.3)], 1)
+    b_roots = np.stack([1.0 - 1.0 * t, np.full(n, 0.2), np.full(n, 1.3)], 1)
+    a_poses, b_poses = np.zeros((n, 13)), np.zeros((n, 13))
+    b_poses[:, 0] = np.pi - 0.01  # facing -x, the way person b walks
+    obs, truth = [], []
+    for f in range(n):
+        people = (_person(0, a_poses[f], a_roots[f], False, rng), _person(1, b_poses[f], b_roots[f], False, rng))
+        # the detections come in either order, as pre-processing finds them
+        if f % 2:
+            people = people[::-1]
+        obs.append(FrameObservation(index=f, people=people, timings_ms={}, seconds=0.0))
+        truth.append(
+            {0: forward_kinematics(a_poses[f], a_roots[f])[0], 1: forward_kinematics(b_poses[f], b_roots[f])[0]}
+        )
+    _, answers = _run(TemporalStage(config, _rig(), truth.__getitem__), obs)
+    assert min(np.linalg.norm(a_roots - b_roots, axis=1)) < 0.45, "they do pass each other"
+    side = {}
+    for a in answers:
+        y = float(a.online.root[1])
+        side.setdefault(a.person_id, set()).add(y < 0)
+    assert sorted(side) == [0, 1] and all(len(v) == 1 for v in side.values()), side
+    assert max(a.smoothed.error_cm for a in answers) < 5.0
