@@ -25,7 +25,7 @@ from services.pipeline.config import PipelineConfig
 from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.result import summary_of
 from services.pipeline.stages import detect_chunk
-from services.pipeline.temporal import TemporalStage, stage_two
+from services.pipeline.temporal import TemporalStage, prediction_counts, stage_two
 from services.settings import Settings
 
 RESULT_BATCH_FRAMES = 5
@@ -189,7 +189,12 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
             s,
             job_id,
             summary,
-            {"detect_task_seconds": chunk_seconds, "trajectory_seconds": trajectory_seconds, "wall_seconds": wall},
+            {
+                "detect_task_seconds": chunk_seconds,
+                "trajectory_seconds": trajectory_seconds,
+                "wall_seconds": wall,
+                "predictions": prediction_counts(stage),
+            },
         )
 
 

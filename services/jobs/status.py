@@ -84,7 +84,17 @@ def job_result(session: Session, job_id: int) -> dict[str, Any]:
     }
     indices = repo.observation_indices(session, job_id)
     evaluations = repo.evaluations(session, job_id)
-    return build_result(answers, evaluations, indices, dict(job.config), sequence, compute, job=describe_job(job))
+    predictions = (job.timings or {}).get("predictions")
+    return build_result(
+        answers,
+        evaluations,
+        indices,
+        dict(job.config),
+        sequence,
+        compute,
+        job=describe_job(job),
+        predictions=predictions,
+    )
 
 
 def wait(

@@ -74,9 +74,12 @@ def build_result(
     sequence: Mapping[str, Any],
     seconds_total: float,
     job: Mapping[str, Any] | None = None,
+    predictions: Mapping[str, int] | None = None,
 ) -> dict[str, Any]:
     """Assemble the result document from the answers (one per person and frame) and the frames'
-    evaluations against ground truth (None without ground truth); its summary is :func:`summary_of`."""
+    evaluations against ground truth (None without ground truth); its summary is :func:`summary_of`.
+    ``predictions`` are the temporal stage's prediction counts (made, kept, clipped into the joint
+    limits, dropped as implausible or self-colliding), None for configurations without predictions."""
     by_frame: dict[int, list[PersonAnswer]] = {int(i): [] for i in indices}
     evaluated = {e.frame_index: e for e in evaluations or ()}
     for a in answers:
@@ -116,5 +119,6 @@ def build_result(
         "config": dict(config),
         "job": None if job is None else dict(job),
         "summary": summary_of(answers, evaluations, len(frames), seconds_total),
+        "predictions": None if predictions is None else dict(predictions),
         "frames": frames,
     }

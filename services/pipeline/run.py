@@ -12,7 +12,7 @@ from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.records import FrameObservation
 from services.pipeline.result import build_result
 from services.pipeline.stages import detect_chunk
-from services.pipeline.temporal import stage_two, with_smoothed
+from services.pipeline.temporal import prediction_counts, stage_two, with_smoothed
 
 
 def run_direct(
@@ -41,5 +41,11 @@ def run_direct(
     evaluations = None if gt is None else [f.evaluation for f in frames if f.evaluation is not None]
     seconds = sum(o.seconds for o in observations) + sum(a.seconds for a in answers)
     return build_result(
-        answers, evaluations, seq.indices, config.to_dict(), {"cameras": seq.cameras, "frames": seq.n_frames}, seconds
+        answers,
+        evaluations,
+        seq.indices,
+        config.to_dict(),
+        {"cameras": seq.cameras, "frames": seq.n_frames},
+        seconds,
+        predictions=prediction_counts(stage),
     )

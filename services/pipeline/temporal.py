@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -309,3 +309,10 @@ def with_smoothed(
     """``answers`` with each one that has a smoothed version replaced by it (keyed by frame and person)."""
     by_key = {(a.frame_index, a.person_id): a for a in smoothed}
     return [by_key.get((a.frame_index, a.person_id), a) for a in answers]
+
+
+def prediction_counts(stage: SingleFrameStage | TemporalStage) -> dict[str, int] | None:
+    """The predictions a stage made and what became of them (None without predictions)."""
+    if not isinstance(stage, TemporalStage) or not stage.config.predicts:
+        return None
+    return asdict(stage.state.predictions)

@@ -234,6 +234,7 @@ def test_a_temporal_job_killed_mid_window_gives_the_undisturbed_result(redis_pg,
     assert status["status"] == "done", status["error"]
     doc = redis_pg.result(job_id)
     assert comparable(doc) == comparable(reference)
+    assert doc["predictions"] == reference["predictions"] and doc["predictions"]["predicted"] > 0
     people = [p for f in doc["frames"] for p in f["people"]]
     assert people and all(p["smoothed"] is not None for p in people if p["joints"] is not None)
     assert doc["config"]["name"] == "s-det-pred" and doc["config"]["motion"]["provenance"]["clips"]
