@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from services.cli.errors import CliError
-from services.cli.options import sequence_paths
+from services.cli.options import parse_sets, sequence_paths
 
 
 def register(sub: Any) -> None:
@@ -46,6 +46,13 @@ def register(sub: Any) -> None:
     )
     f.add_argument(
         "--tolerance-cm", type=float, default=0.5, help="clustering may cost at most this top-1 error (default 0.5)"
+    )
+    f.add_argument(
+        "--set",
+        metavar="KEY=VALUE",
+        action="append",
+        default=[],
+        help="measure with one VerifyConfig parameter overridden (VALUE is JSON, else a string); repeatable",
     )
     f.add_argument(
         "--allow-unlabelled", action="store_true", help="accept sequences without synth.json (your own captures)"
@@ -98,6 +105,8 @@ def _command(args: argparse.Namespace) -> str:
         parts += ["--frames", str(args.frames)]
     parts += ["--stride", str(args.stride), "--texture-lag", str(args.texture_lag)]
     parts += ["--tolerance-cm", str(args.tolerance_cm)]
+    for item in args.set:
+        parts += ["--set", item]
     if args.allow_unlabelled:
         parts.append("--allow-unlabelled")
     return shlex.join(parts)
@@ -111,18 +120,20 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
     from services.io.sequence import load_sequence
     from services.pipeline.config import PipelineConfig
     from services.pipeline.fitting import Collected, collect
-    from services.verify import GROUPS, Gamma, Likelihoods
+    from services.verify import GROUPS, Gamma, Likelihoods, VerifyConfig
     from services.verify.fit import ClusterRecord, cross_validate_margin, fit_likelihoods
 
     if args.stride < 1 or args.texture_lag < 1 or (args.frames is not None and args.frames < 1):
         raise CliError("--stride, --texture-lag and --frames must be at least 1")
+    verify = VerifyConfig.from_dict(parse_sets(args.set))
     folders = sequence_folders(args.data)
     for f in folders:
         check_training(f, args.allow_unlabelled)
     library = load_library(args.library) if args.library else None
     # the distances do not depend on the likelihoods being fitted: a flat placeholder until they are
     flat = Gamma(1.0, 1.0)
-    config = PipelineConfig(likelihoods=Likelihoods(flat, {g: flat for g in GROUPS}, provenance={"about": "unfitted"}))
+    unfitted = Likelihoods(flat, {g: flat for g in GROUPS}, provenance={"about": "unfitted"})
+    config = PipelineConfig(verify=verify, likelihoods=unfitted)
     total = 0
     for f in folders:
         n = load_sequence(f).n_frames

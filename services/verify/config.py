@@ -20,7 +20,8 @@ class VerifyConfig:
         score (the paper verifies its whole candidate list; 300 keeps the cost bounded).
     dt_cap_px : float
         Truncation of the chamfer distance, in pixels at the pre-processing scale (87 px/m): a model
-        edge pixel farther than this from every image edge counts as this far.
+        edge pixel farther than this from every image edge counts as this far, and so does one
+        outside the rendering window; a view where the hypothesis has no contour counts this.
     window_pad : float
         The region of interest is widened by this fraction of its size on each side for rendering,
         so that a hypothesis reaching out of it is measured (and penalised) rather than clipped.
@@ -46,6 +47,9 @@ class VerifyConfig:
         folded into the torso's outline). 0: the paper's distance only.
     hip_drop_m : float
         Foreground contour lower than this below the root estimate is not used (legs are not modelled).
+    texture_cap : float
+        Truncation of the texture distance per pixel (Euclidean, normalised RGB): a model pixel
+        outside the window counts this, and so does a view where the model shows no textured pixel.
     """
 
     max_hypotheses: int = 300
@@ -58,6 +62,7 @@ class VerifyConfig:
     keep: int = 20
     back_weight: float = 0.5
     hip_drop_m: float = 0.3
+    texture_cap: float = 0.5
 
     _config_prefix: ClassVar[str] = "verify"
 
@@ -76,6 +81,7 @@ class VerifyConfig:
         need(self.cluster_radius_m > 0, "cluster_radius_m", "positive")
         need(self.expand_margin is None or self.expand_margin >= 0, "expand_margin", "non-negative or null")
         need(self.hip_drop_m >= 0, "hip_drop_m", ">= 0")
+        need(self.texture_cap > 0, "texture_cap", "positive")
 
     def to_dict(self) -> dict[str, Any]:
         return to_mapping(self)

@@ -138,7 +138,8 @@ def observations(
 ) -> list[ViewObservation]:
     """The observations verification measures against, one per camera that sees the person.
 
-    A view takes part when it is visible and has edges. Its distance transform of the edges is
+    Every visible view takes part (``ViewEvidence.visible``; one without edges has every distance at
+    the cap), for every hypothesis alike. Its distance transform of the edges is
     truncated at ``dt_cap_px`` (at the matching scale); with ``back_weight`` > 0 it also carries the
     foreground contour above the hips (``hip_drop_m`` below the root estimate), subsampled to at most
     :data:`MAX_CONTOUR_POINTS` points; with the frame's ``images`` (camera name to ``(H, W, 3)`` uint8,
@@ -147,7 +148,7 @@ def observations(
     out = []
     luminance: dict[str, float] = {}
     for view in evidence.views:
-        if not view.visible or not view.edges.any():
+        if not view.visible:
             continue
         k = rig.names.index(view.camera)
         cam = rig.cameras[k]

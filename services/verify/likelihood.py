@@ -62,9 +62,16 @@ class Likelihoods:
         return _summed_loglik(self.parts[part], distance, cameras)
 
     def texture_log_likelihood(self, distance: ArrayLike, cameras: ArrayLike) -> FloatArray:
-        """``log p(D_t)``; zero (no information) where no texture distribution is fitted."""
+        """``log p(D_t)`` of summed texture distances.
+
+        Raises
+        ------
+        ValueError
+            Without a fitted texture distribution (verification then uses the shape term alone,
+            for every hypothesis alike: :func:`services.verify.score`).
+        """
         if self.texture is None:
-            return np.zeros(np.broadcast(np.asarray(distance), np.asarray(cameras)).shape)
+            raise ValueError("these likelihoods have no texture distribution fitted")
         return _summed_loglik(self.texture, distance, cameras)
 
     def to_dict(self) -> dict[str, Any]:

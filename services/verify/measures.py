@@ -11,7 +11,13 @@ transform. ``D_c`` is their mean, converted to pixels at the pre-processing scal
 that near and far cameras weigh alike, per camera and per part group (contour pixels labelled by the
 part they belong to). The texture distance of a camera is the mean, over the model pixels whose
 triangle has a texture, of the Euclidean distance between the texture's and the image's
-normalised colours.
+normalised colours (truncated at ``VerifyConfig.texture_cap``).
+
+Every observation measures every hypothesis, so that hypotheses are compared over the same views:
+leaving a view is never rewarded. Where there is no evidence (outside the window) a distance counts
+its cap: a model reaching out of the window is rendered on a larger canvas
+(:func:`render_canvas`) whose pixels outside the window are at the cap, and a model with no contour
+in the window (or behind the camera) counts the cap for the view and for each part group.
 """
 
 from __future__ import annotations
@@ -244,11 +250,12 @@ class Distances:
     Attributes
     ----------
     views : (N, C) float array, pixels at the matching scale
-        ``D_c`` per observation; NaN where the model left no contour in the window.
+        ``D_c`` per observation (the cap where the model leaves the window).
     parts : (N, C, G) float array
-        Per part group (:data:`GROUPS` order); NaN where the group has no contour pixel there.
+        Per part group (:data:`GROUPS` order); the cap where the group has no contour pixel there.
     texture : (N, C) float array or None
-        Texture distance per observation; NaN where no textured pixel is visible.
+        Texture distance per observation (normalised RGB); NaN in every row for an observation
+        without an image.
     """
 
     views: FloatArray
@@ -263,6 +270,7 @@ class Distances:
 
     @property
     def shape_count(self) -> NDArray[np.int64]:
+        """(N,) observations that measured each hypothesis (every one, for every hypothesis)."""
         out: NDArray[np.int64] = np.isfinite(self.views).sum(axis=1)
         return out
 
@@ -297,7 +305,15 @@ class Measurer:
         roots: FloatArray,
         texture: TextureModel | None = None,
     ) -> Distances:
-        """Distances of hypotheses ``poses (N, 13)`` at ``roots (N, 3)`` in every observation."""
+        """Distances of hypotheses ``poses (N, 13)`` at ``roots (N, 3)`` in every observation.
+
+        Every observation measures every hypothesis (:func:`render_canvas`): the model's contour
+        outside the window counts the cap, a model with no contour there counts the cap throughout
+        (and each part group with no contour pixel there too), so that a hypothesis that leaves a view
+        is never measured over fewer views. With a ``texture``, each observation with an image
+        measures the texture distance of every hypothesis (the cap where the model shows no textured
+        pixel); observations without an image measure none.
+        """
         P = np.asarray(poses, dtype=np.float64).reshape(-1, 13)
         X = np.asarray(roots, dtype=np.float64).reshape(-1, 3)
         if P.shape[0] != X.shape[0]:
@@ -313,27 +329,89 @@ class Measurer:
         if N == 0 or C == 0:
             return Distances(views, parts, None if texture is None else tex)
         flat = posed_vertices(self.mesh, P, X, self.body).reshape(-1, 3)
+        bw = self.config.back_weight
+        tcap = self.config.texture_cap
         for c, ob in enumerate(observations):
             u0, v0, w, h = ob.window
             uv = (ob.camera.project(flat) - [u0, v0]).reshape(N, -1, 2)
             z = ob.camera.depth(flat).reshape(N, -1)
             points = ob.contour if ob.contour is not None else np.zeros((0, 2), dtype=np.int64)
+            textured = texture is not None and ob.image is not None
+            cap = ob.cap * ob.scale
             for n in range(N):
-                if texture is None or ob.image is None:
-                    labels, _ = rasterize(uv[n], z[n], self.mesh.faces, self._face_label, w, h)
+                canvas = render_canvas(uv[n], z[n], w, h)
+                if canvas is None:
+                    views[n, c] = cap
+                    parts[n, c] = cap
+                    if textured:
+                        tex[n, c] = tcap
+                    continue
+                a0, b0, cw, ch = canvas
+                distance, image, pts, at = ob.distance, ob.image, points, uv[n]
+                if canvas != (0, 0, w, h):
+                    # the window inside a larger canvas: no evidence outside it, the cap there
+                    distance = np.full((ch, cw), ob.cap, dtype=np.float32)
+                    distance[-b0 : h - b0, -a0 : w - a0] = ob.distance
+                    pts = points + np.array([-b0, -a0], dtype=np.int64)
+                    at = uv[n] - [a0, b0]
+                    if ob.image is not None:
+                        image = np.full((ch, cw, 3), np.nan, dtype=np.float32)
+                        image[-b0 : h - b0, -a0 : w - a0] = ob.image
+                if texture is None or image is None:
+                    labels, _ = rasterize(at, z[n], self.mesh.faces, self._face_label, cw, ch)
                 else:
-                    ids, _ = rasterize_faces(uv[n], z[n], self.mesh.faces, w, h)
+                    ids, _ = rasterize_faces(at, z[n], self.mesh.faces, cw, ch)
                     labels = np.where(ids >= 0, self._face_label[np.maximum(ids, 0)], 0).astype(np.uint8)
-                    tex[n, c] = texture_distance(ids, ob.image, texture)
-                sums, back = _contour_sums(labels, ob.distance, self._group_of, points, ob.cap)
+                    tex[n, c] = texture_distance(ids, image, texture, tcap)
+                sums, back = _contour_sums(labels, distance, self._group_of, pts, ob.cap)
                 if sums[0, 1] > 0:
                     views[n, c] = sums[0, 0] / sums[0, 1] * ob.scale
                     if np.isfinite(back):
-                        bw = self.config.back_weight
                         views[n, c] = (1.0 - bw) * views[n, c] + bw * back * ob.scale
+                else:
+                    views[n, c] = cap
                 have = sums[1:, 1] > 0
-                parts[n, c, have] = sums[1:, 0][have] / sums[1:, 1][have] * ob.scale
+                parts[n, c] = np.where(have, sums[1:, 0] / np.maximum(sums[1:, 1], 1) * ob.scale, cap)
         return Distances(views, parts, None if texture is None else tex)
+
+
+def render_canvas(
+    uv: FloatArray, depth: FloatArray, width: int, height: int, near: float = 1e-3
+) -> tuple[int, int, int, int] | None:
+    """Where a hypothesis is rendered for a ``width`` x ``height`` window: the window and the model.
+
+    The canvas holds the window and the model's projection with a pixel to spare, so that the
+    model's contour outside the window is measured (it counts the cap there) rather than clipped at
+    the window's border; it reaches at most ``max(width, height)`` beyond the window on each side
+    (a contour cut there counts the cap too).
+
+    Parameters
+    ----------
+    uv : (V, 2) float array, pixels in the window
+        The model's projected vertices.
+    depth : (V,) float array, metres
+        Their depth; vertices nearer than ``near`` are not drawn (:func:`services.render.raster.rasterize`).
+    width, height : int
+
+    Returns
+    -------
+    (a0, b0, w, h) ints or None
+        The canvas in window pixels (``a0, b0 <= 0``); ``(0, 0, width, height)`` when the model lies
+        inside the window; None when no part of the model's bounding box reaches into it.
+    """
+    front = depth > near
+    if not front.any():
+        return None
+    p = uv[front]
+    # pixel centres are at integer coordinates: the model covers at most ceil(min) .. floor(max)
+    lo = np.ceil(p.min(axis=0)).astype(np.int64)
+    hi = np.floor(p.max(axis=0)).astype(np.int64)
+    if hi[0] < 0 or hi[1] < 0 or lo[0] >= width or lo[1] >= height:
+        return None
+    reach = max(width, height)
+    a0, b0 = max(min(0, int(lo[0]) - 1), -reach), max(min(0, int(lo[1]) - 1), -reach)
+    a1, b1 = min(max(width, int(hi[0]) + 2), width + reach), min(max(height, int(hi[1]) + 2), height + reach)
+    return a0, b0, a1 - a0, b1 - b0
 
 
 @dataclass(frozen=True, eq=False)
@@ -352,15 +430,22 @@ class TextureModel:
     valid: NDArray[np.bool_]
 
 
-def texture_distance(face_ids: NDArray[np.int32], image: NDArray[np.float32], texture: TextureModel) -> float:
-    """Mean Euclidean distance (Eq. 7's inner term) over the pixels whose triangle is textured; NaN if none."""
+def texture_distance(
+    face_ids: NDArray[np.int32], image: NDArray[np.float32], texture: TextureModel, cap: float
+) -> float:
+    """Mean colour distance (Eq. 7's inner term) over the pixels whose triangle is textured.
+
+    Each pixel's Euclidean distance in normalised RGB is truncated at ``cap``; a pixel without an
+    image colour (NaN: outside the window) counts ``cap``, and so does a view with no textured pixel.
+    """
     f = face_ids.ravel()
     sel = f >= 0
     sel[sel] = texture.valid[f[sel]]
     if not sel.any():
-        return float("nan")
+        return float(cap)
     diff = texture.colors[f[sel]] - image.reshape(-1, 3)[sel]
-    return float(np.sqrt((diff.astype(np.float64) ** 2).sum(axis=1)).mean())
+    d = np.sqrt((diff.astype(np.float64) ** 2).sum(axis=1))
+    return float(np.where(np.isfinite(d), np.minimum(d, cap), cap).mean())
 
 
 def acquire_texture(

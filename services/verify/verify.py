@@ -1,11 +1,12 @@
 """Multi-view hypothesis verification (paper section 3.5).
 
 :func:`verify` ranks a person's hypotheses (detections and, with the temporal stage, predictions)
-by ``log p(O | pi) = log p(D_s) + log p(D_t)`` (Eqs. 2-7; ``p(D_t)`` only with a texture model),
-with hypothesis clustering: hypotheses are clustered by ``d_x`` (Eq. 8) in their given order, the
-prototypes are evaluated, and only clusters whose prototype is within ``expand_margin`` nats of the
-best prototype are expanded. Only evaluated hypotheses are returned, best first (ties keep the
-input order).
+by ``log p(O | pi) = log p(D_s) + log p(D_t)`` (Eqs. 2-7; ``p(D_t)`` only with a texture model, and
+then for every hypothesis), each over every observation (a hypothesis that leaves a view counts the
+capped distance there), with hypothesis clustering: hypotheses are clustered by ``d_x`` (Eq. 8) in
+their given order, the prototypes are evaluated, and only clusters whose prototype is within
+``expand_margin`` nats of the best prototype are expanded. Only evaluated hypotheses are returned,
+best first (ties keep the input order).
 """
 
 from __future__ import annotations
@@ -42,11 +43,12 @@ class Verified:
     shape_distance : (M,) float array, pixels at the matching scale
         ``D_s`` (Eq. 6), summed over ``cameras``.
     cameras : (M,) int array
-        Observations that measured each hypothesis.
+        Observations that measured each hypothesis (all of them, for every hypothesis).
     view_distances : (M, C) float array
         ``D_c`` per observation (NaN: not measured).
     part_log_likelihood : (M, 3) float array
-        Per part group (:data:`GROUPS`), ``-inf`` where the group was seen by no camera.
+        Per part group (:data:`GROUPS`), over every observation (the cap where the group has no
+        contour pixel).
     texture_distance : (M,) float array
         ``D_t`` (Eq. 7); NaN without a texture model.
     stats : dict
@@ -69,12 +71,23 @@ class Verified:
 
 
 def score(distances: Distances, likelihoods: Likelihoods) -> tuple[FloatArray, FloatArray]:
-    """Total and per-part log-likelihoods ``(N,)``, ``(N, 3)`` of measured distances."""
+    """Total and per-part log-likelihoods ``(N,)``, ``(N, 3)`` of measured distances.
+
+    Every hypothesis is scored over the same observations (:meth:`Measurer.measure` measures each in
+    every one). The texture term is added where there is one for every hypothesis alike: a texture
+    model measured (``distances.texture``), a fitted texture gamma and observations with images; without
+    it the likelihood is the shape term alone for every hypothesis, never a zero for some of them.
+    """
     total = likelihoods.shape_log_likelihood(distances.shape_sum, distances.shape_count)
-    if distances.texture is not None:
-        tcount = np.isfinite(distances.texture).sum(axis=1)
-        tex = likelihoods.texture_log_likelihood(np.nansum(distances.texture, axis=1), tcount)
-        total = total + np.where(tcount > 0, tex, 0.0)
+    if distances.texture is not None and likelihoods.texture is not None:
+        measured = np.isfinite(distances.texture)
+        # observations without an image are left out for every hypothesis alike
+        if measured.any():
+            cameras = measured.any(axis=0)
+            if not np.all(measured[:, cameras]):
+                raise ValueError("the texture distance must be measured in the same observations for every hypothesis")
+            count = np.full(len(total), int(cameras.sum()))
+            total = total + likelihoods.texture_log_likelihood(distances.texture[:, cameras].sum(axis=1), count)
     parts = np.stack(
         [
             likelihoods.part_log_likelihood(

@@ -25,9 +25,8 @@ def smoke(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_fit_writes_gammas_threshold_and_provenance(smoke, tmp_path, capsys):
     lib = build_library(micro_params(), tmp_path / "micro.ptlib", workers=1, progress=False)
     out = tmp_path / "lik.json"
-    code = main(
-        ["fit", "likelihoods", "--data", str(smoke), "--library", str(lib.path), "--out", str(out), "--stride", "2"]
-    )
+    argv = ["fit", "likelihoods", "--data", str(smoke), "--library", str(lib.path), "--out", str(out), "--stride", "2"]
+    code = main([*argv, "--set", "back_weight=0.25"])
     assert code == 0
     printed = capsys.readouterr().out
     assert "shape per camera" in printed and "clustering threshold" in printed
@@ -37,6 +36,7 @@ def test_fit_writes_gammas_threshold_and_provenance(smoke, tmp_path, capsys):
     assert fitted.expand_margin is not None
     prov = fitted.provenance
     assert prov["sequences"] == ["smoke_000"] and prov["command"].startswith("posetrellis fit likelihoods")
+    assert prov["command"].endswith("--set back_weight=0.25") and prov["verify"]["back_weight"] == 0.25
     assert prov["library"]["content_hash"] == lib.content_hash
     assert set(prov["cross_validation"]["held_out"]) >= {"top1_error_cm", "speedup", "agreement"}
 
@@ -48,6 +48,9 @@ def test_benchmark_and_unlabelled_sequences_are_refused(smoke, tmp_path, capsys)
     meta["people"][0]["clips"] = ["dataset-1_bye_normal_001.bvh"]
     (bench / "synth.json").write_text(json.dumps(meta))
     out = tmp_path / "lik.json"
+    assert main(["fit", "likelihoods", "--data", str(bench), "--out", str(out), "--set", "back_weight=3"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "back_weight must be between 0 and 1" in err[0]
     assert main(["fit", "likelihoods", "--data", str(bench), "--out", str(out)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "benchmark clips (dataset-1_bye_normal_001.bvh)" in err[0]

@@ -7,6 +7,7 @@ import pytest
 
 from services.bench.scenes import PART_COLOURS
 from services.body.model import N_DOF, POSE_INDEX
+from services.geometry.camera import Camera, Rig
 from services.preprocess.results import FramePreprocess, PersonDetection, PersonView
 from services.preprocess.views import mask_roi
 from services.render.model import ModelRenderer
@@ -26,9 +27,23 @@ def true_pose() -> np.ndarray:
 ROOT = np.array([0.2, -0.1, 1.15])
 
 
-def render_frame(pose: np.ndarray, root: np.ndarray, pad: float = 0.15):
+def telephoto_rig() -> Rig:
+    """Two cameras 90 degrees apart: one as in the benchmark rig, one 60 m away with a long lens.
+
+    The far camera sees the person nearly orthographically: moving a hypothesis along its optical
+    axis by a metre hardly changes its image there, while it moves it out of the near camera's view.
+    """
+    target = np.array([0.0, 0.0, 1.1])
+    near = Camera.look_at("near", eye=[3.9, 0.0, 2.5], target=target, width=320, height=240, fx=280.0)
+    far = Camera.look_at(
+        "far", eye=target + 15.0 * np.array([0.0, 3.9, 1.4]), target=target, width=320, height=240, fx=280.0 * 15.0
+    )
+    return Rig(cameras=(near, far), fps=20.0)
+
+
+def render_frame(pose: np.ndarray, root: np.ndarray, pad: float = 0.15, rig: Rig | None = None):
     """A FramePreprocess of one person rendered cleanly, and the colour images (part colours on grey)."""
-    rig = small_rig(0.5)
+    rig = small_rig(0.5) if rig is None else rig
     renderer = ModelRenderer()
     views, images = [], {}
     for cam in rig.cameras:

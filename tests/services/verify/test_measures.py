@@ -1,16 +1,21 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
-from services.body.model import POSE_INDEX
+from services.body.model import POSE_INDEX, posed_vertices
 from services.verify import (
     GROUPS,
     Measurer,
+    TextureModel,
     VerifyConfig,
+    ViewObservation,
     acquire_texture,
     normalised_rgb,
     observe,
+    texture_distance,
 )
-from services.verify.measures import _contour_sums, contour_sums, contour_sums_reference
+from services.verify.measures import _contour_sums, contour_sums, contour_sums_reference, render_canvas
 from tests.services.verify.conftest import ROOT, true_pose
 
 
@@ -108,3 +113,98 @@ def test_observe_names_a_missing_person(clean):
     rig, frame, _ = clean
     with pytest.raises(ValueError, match="no person 5"):
         observe(frame, 5, rig, VerifyConfig())
+
+
+def test_render_canvas_holds_the_window_and_the_model():
+    uv = np.array([[10.0, 12.0], [30.5, 20.2], [18.0, 35.9]])
+    z = np.ones(3)
+    assert render_canvas(uv, z, 50, 40) == (0, 0, 50, 40)
+    # reaching out to the left and below: the canvas grows by the model and a pixel to spare
+    assert render_canvas(uv - np.array([15.0, 0.0]), z, 50, 40) == (-6, 0, 56, 40)
+    assert render_canvas(uv + np.array([0.0, 10.0]), z, 50, 40) == (0, 0, 50, 47)
+    assert render_canvas(uv - np.array([10.0, 0.0]), z, 50, 40) == (-1, 0, 51, 40)
+    # nowhere near the window, or behind the camera: nothing to render
+    assert render_canvas(uv + np.array([100.0, 0.0]), z, 50, 40) is None
+    assert render_canvas(uv, -z, 50, 40) is None
+    # at most max(w, h) beyond the window on each side
+    assert render_canvas(np.array([[-500.0, -500.0], [20.0, 20.0]]), np.ones(2), 50, 40) == (-50, -50, 100, 90)
+
+
+def whole_image(ob, pad_image):
+    """The same observation with the whole image as its window, the cap outside the original window."""
+    u0, v0, w, h = ob.window
+    cam = ob.camera
+    distance = np.full((cam.height, cam.width), ob.cap, np.float32)
+    distance[v0 : v0 + h, u0 : u0 + w] = ob.distance
+    image = None
+    if pad_image:
+        image = np.full((cam.height, cam.width, 3), np.nan, np.float32)
+        image[v0 : v0 + h, u0 : u0 + w] = ob.image
+    contour = ob.contour + np.array([v0, u0])
+    window = (0, 0, cam.width, cam.height)
+    return ViewObservation(ob.camera_index, cam, window, distance, ob.scale, ob.cap, image, contour)
+
+
+def test_a_model_reaching_out_of_the_window_is_measured_as_in_the_whole_image_capped_outside_it(clean):
+    rig, frame, images = clean
+    config = VerifyConfig()
+    m = Measurer(config)
+    tex = acquire_texture(m, list(rig.cameras), [images[c] for c in rig.names], true_pose(), ROOT)
+    obs = observe(frame, 0, rig, config, images)
+    full = [whole_image(o, True) for o in obs]
+    rng = np.random.default_rng(11)
+    # the truth, and hypotheses shifted by up to 60 cm: partly or wholly out of some windows
+    P = np.array([true_pose()] + [true_pose() + rng.normal(0, 0.2, 13) for _ in range(8)])
+    X = np.array([ROOT] + [ROOT + rng.uniform(-0.6, 0.6, 3) * [1, 1, 0.5] for _ in range(8)])
+    d = m.measure(obs, P, X, tex)
+    ref = m.measure(full, P, X, tex)
+    reaching = 0
+    for o in obs:
+        uv = o.camera.project(posed_vertices(m.mesh, P, X, m.body).reshape(-1, 3)) - o.window[:2]
+        for n in range(len(P)):
+            c = render_canvas(uv.reshape(len(P), -1, 2)[n], np.ones(uv.shape[0] // len(P)), *o.window[2:])
+            reaching += c is not None and c != (0, 0, *o.window[2:])
+    assert reaching >= 4
+    assert np.all(np.isfinite(d.views)) and np.all(np.isfinite(d.parts)) and np.all(np.isfinite(d.texture))
+    np.testing.assert_allclose(d.views, ref.views, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(d.parts, ref.parts, rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(d.texture, ref.texture, rtol=1e-6, atol=1e-6)
+
+
+def test_a_view_the_model_leaves_counts_the_cap(clean):
+    rig, frame, images = clean
+    config = VerifyConfig()
+    m = Measurer(config)
+    tex = acquire_texture(m, list(rig.cameras), [images[c] for c in rig.names], true_pose(), ROOT)
+    obs = observe(frame, 0, rig, config, images)
+    gone = ROOT + np.array([0.0, 0.0, 30.0])  # far above every camera's view
+    d = m.measure(obs, np.array([true_pose(), true_pose()]), np.array([ROOT, gone]), tex)
+    assert d.shape_count.tolist() == [3, 3]
+    np.testing.assert_array_equal(d.views[1], np.full(3, config.dt_cap_px))
+    np.testing.assert_array_equal(d.parts[1], np.full((3, len(GROUPS)), config.dt_cap_px))
+    np.testing.assert_array_equal(d.texture[1], np.full(3, config.texture_cap))
+    assert np.all(d.views[0] < 1.5)
+    # without images the texture is measured nowhere, for every hypothesis alike
+    plain = m.measure(observe(frame, 0, rig, config), np.array([true_pose(), true_pose()]), np.array([ROOT, gone]), tex)
+    assert plain.texture is not None and np.isnan(plain.texture).all()
+
+
+def test_texture_distance_is_truncated_and_counts_the_cap_without_colour():
+    texture = TextureModel(np.array([[0.0, 0.0, 0.0], [0.1, 0.1, 0.1]], np.float32), np.array([True, True]))
+    ids = np.array([[0, 0, 1, -1]], np.int32)
+    image = np.array([[[0.3, 0.4, 0.0], [2.0, 0.0, 0.0], [np.nan, np.nan, np.nan], [0.0, 0.0, 0.0]]], np.float32)
+    # 0.5, 2.0 truncated to 1.0, no colour: 1.0; the background pixel is not the model's
+    assert texture_distance(ids, image, texture, 1.0) == pytest.approx((0.5 + 1.0 + 1.0) / 3)
+    untextured = TextureModel(texture.colors, np.array([False, False]))
+    assert texture_distance(ids, image, untextured, 0.7) == 0.7
+
+
+def test_a_visible_view_without_edges_takes_part_and_an_invisible_one_does_not(clean):
+    rig, frame, _ = clean
+    config = VerifyConfig()
+    blank = replace(frame.views[1], edges=np.zeros_like(frame.views[1].edges))
+    hidden = replace(frame.views[2], visible=False)
+    f = replace(frame, views=(frame.views[0], blank, hidden))
+    obs = observe(f, 0, rig, config)
+    assert [o.camera_index for o in obs] == [0, 1]
+    assert np.all(obs[1].distance == obs[1].cap)

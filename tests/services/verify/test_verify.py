@@ -2,9 +2,21 @@ import numpy as np
 import pytest
 
 from services.body.model import forward_kinematics
-from services.verify import GROUPS, Gamma, Likelihoods, Measurer, VerifyConfig, leader_clusters, observe, verify
+from services.io.likelihoods import read_likelihoods
+from services.verify import (
+    GROUPS,
+    Gamma,
+    Likelihoods,
+    Measurer,
+    VerifyConfig,
+    acquire_texture,
+    leader_clusters,
+    observe,
+    score,
+    verify,
+)
 from services.verify.fit import ClusterRecord, clustered_outcome, cross_validate_margin, margin_figures
-from tests.services.verify.conftest import ROOT, true_pose
+from tests.services.verify.conftest import ROOT, render_frame, telephoto_rig, true_pose
 
 LIK = Likelihoods(Gamma(4.0, 0.4), {g: Gamma(3.0, 0.6) for g in GROUPS})
 
@@ -88,3 +100,53 @@ def test_clustered_outcome_and_cross_validation_on_known_records():
     assert cv["held_out"]["speedup"] >= 1.0
     with pytest.raises(ValueError, match="at least 2 groups"):
         cross_validate_margin(records[:10])
+
+
+def test_a_hypothesis_moved_out_of_one_view_scores_worse_than_the_true_one():
+    rig = telephoto_rig()
+    _, frame, _ = render_frame(true_pose(), ROOT, rig=rig)
+    config = VerifyConfig(expand_margin=None)
+    obs = observe(frame, 0, rig, config)
+    assert [o.camera.name for o in obs] == ["near", "far"]
+    # 2.5 m along the far camera's axis: out of the near camera's window, nearly unchanged in the far one
+    moved = ROOT - 2.5 * rig.cameras[1].optical_axis
+    P, X = np.array([true_pose(), true_pose()]), np.array([ROOT, moved])
+    m = Measurer(config)
+    d = m.measure(obs, P, X)
+    assert d.views[1, 0] == config.dt_cap_px and d.views[1, 1] < 1.0
+    fit = read_likelihoods()
+    # scored over the far view alone, the moved hypothesis would win (about -1.4 against -1.8 here)
+    assert fit.shape_log_likelihood(d.views[1, 1], 1) > fit.shape_log_likelihood(d.views[0].sum(), 2)
+    v = verify(obs, P, X, fit, config, m)
+    assert v.index.tolist() == [0, 1] and v.cameras.tolist() == [2, 2]
+    assert v.log_likelihood[0] > v.log_likelihood[1] + 5.0
+    assert np.all(v.part_log_likelihood[0] > v.part_log_likelihood[1])
+
+
+def test_a_missing_texture_term_is_neutral(clean):
+    rig, frame, images = clean
+    config = VerifyConfig(expand_margin=None)
+    m = Measurer(config)
+    tex = acquire_texture(m, list(rig.cameras), [images[c] for c in rig.names], true_pose(), ROOT)
+    P, X, k = hypotheses(n=12, seed=2)
+    P[1], X[1] = true_pose(), ROOT + np.array([0.0, 0.0, 30.0])  # out of every view
+    with_images = observe(frame, 0, rig, config, images)
+    shape_only = score(m.measure(with_images, P, X), LIK)
+    textured = Likelihoods(LIK.shape, LIK.parts, Gamma(8.0, 0.01))
+    # without a texture model, or without a texture gamma, or without images: the shape term alone
+    for d, lik in (
+        (m.measure(with_images, P, X), textured),
+        (m.measure(with_images, P, X, tex), LIK),
+        (m.measure(observe(frame, 0, rig, config), P, X, tex), textured),
+    ):
+        total, parts = score(d, lik)
+        np.testing.assert_array_equal(total, shape_only[0])
+        np.testing.assert_array_equal(parts, shape_only[1])
+    # with all three, every hypothesis has a texture term over the same views (the one out of view too)
+    d = m.measure(with_images, P, X, tex)
+    total, _ = score(d, textured)
+    expected = shape_only[0] + textured.texture.summed(3).log_likelihood(d.texture.sum(axis=1))
+    np.testing.assert_allclose(total, expected)
+    assert np.all(np.isfinite(total)) and int(np.argmax(total)) == k
+    with pytest.raises(ValueError, match="no texture distribution"):
+        LIK.texture_log_likelihood(1.0, 3)
