@@ -35,16 +35,17 @@ class VerifyConfig:
     expand_margin : float or None
         A cluster is expanded when its prototype's log-likelihood is at least the best prototype's
         minus this many nats. None: the threshold is off (every cluster is expanded; exactly the
-        result without clustering). The default, 1, is what cross-validation on the training
-        sequences chose for the packaged fit
-        (``posetrellis fit likelihoods --library``; see its ``provenance``).
+        result without clustering). A job takes the threshold its likelihoods were cross-validated
+        with (``posetrellis fit likelihoods --library``; the packaged fit's is 0); this default, 1,
+        what an earlier packaged fit chose, serves likelihoods without one.
     keep : int
         Verified hypotheses per person and frame passed on (best first).
     back_weight : float
         ``D_c = (1 - w) * forward + w * back``: ``forward`` is the paper's directed chamfer (model
         contour to image edges), ``back`` the person's foreground contour (above the hips) to the
         model contour, which penalises a model that leaves part of the person unexplained (an arm
-        folded into the torso's outline). 0: the paper's distance only.
+        folded into the torso's outline). 0: the paper's distance only. The default, 0.5, has the
+        lowest top-1 error of 0, 0.25, 0.5 and 0.75 on the ``train`` preset (docs/benchmarks.md).
     hip_drop_m : float
         Foreground contour lower than this below the root estimate is not used (legs are not modelled).
     texture_cap : float
