@@ -183,5 +183,15 @@ def bench_temporal(
         "data_kinds": sorted(kinds),
         "temporal": dict(temporal or {}),
         "sweep": {k: list(v) for k, v in (sweep or {}).items()},
+        "errors": {
+            label: {
+                "online": [a.online.error_cm for a in rows[label]],
+                "smoothed": [None if a.smoothed is None else a.smoothed.error_cm for a in rows[label]],
+            }
+            for label in rows
+        },
+        "counts": {label: miss_counts(evals[label]) for label in rows},
+        "stage2_seconds": seconds,
+        "stage1_seconds": stage1_seconds,
     }
     return BenchReport(tuple(lines), document)
