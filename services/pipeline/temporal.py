@@ -143,7 +143,7 @@ def temporal_step(
         nodes = detection_nodes(person)
         if with_predictions and old is not None and old.window is not None and person.evidence is not None:
             rng = np.random.default_rng([config.seed, tid, index])
-            pred, c = predict(old.window, index, motion, tc, rng, motion.fps)
+            pred, c = predict(old.window, index, motion, tc, rng, motion.fps, observed_root=person.position)
             counts = counts + c
             if len(pred):
                 v = verify(

@@ -45,6 +45,9 @@ class TemporalConfig:
         The root Kalman filter's measurement noise on a trajectory's roots, metres (about the root
         error of single-frame recovery); its process noise is the motion model's, fitted on the
         training clips.
+    detection_root_std_m : float
+        Error of the pre-processing's root of a person (metres; 7 cm on ``station12``): a prediction's
+        root is drawn from the Kalman filter updated with it (:func:`services.temporal.sampling.predict`).
     check_collisions : bool
         Drop self-colliding predictions (:func:`services.temporal.predict.predict_poses`).
     """
@@ -61,6 +64,7 @@ class TemporalConfig:
     transition_floor: float | None = None
     max_gap_frames: int = 20
     root_measurement_std: float = 0.04
+    detection_root_std_m: float = 0.07
     check_collisions: bool = True
 
     def __post_init__(self) -> None:
@@ -71,6 +75,7 @@ class TemporalConfig:
         need(self, self.transition_weight > 0, "transition_weight", "positive")
         need(self, self.hypothesis_angle_std_deg >= 0, "hypothesis_angle_std_deg", "non-negative")
         need(self, self.hypothesis_root_std_m >= 0, "hypothesis_root_std_m", "non-negative")
+        need(self, self.detection_root_std_m > 0, "detection_root_std_m", "positive")
         need(self, self.max_gap_frames >= 0, "max_gap_frames", "a non-negative integer")
         need(self, self.root_measurement_std > 0, "root_measurement_std", "positive")
 

@@ -130,8 +130,15 @@ def predict(
     config: TemporalConfig,
     rng: np.random.Generator,
     fps: float,
+    observed_root: FloatArray | None = None,
 ) -> tuple[Nodes, PredictionCounts]:
     """``config.predictions`` predicted poses for ``frame`` from a track's N best trajectories.
+
+    With ``observed_root`` (the pre-processing's root of the person in ``frame``, metres), each
+    trajectory's predicted root is updated with it as one more Kalman measurement (per axis, noise
+    ``config.detection_root_std_m``) before it is drawn: the frame's own detection is the best
+    evidence of where the person is, and without it the predicted roots drift away from the person
+    over a window.
 
     Returns
     -------
@@ -167,6 +174,12 @@ def predict(
         config.root_measurement_std,
         steps=int(frame - frames[-1]),
     )
+    if observed_root is not None:
+        z = np.asarray(observed_root, dtype=np.float64).reshape(1, 3)
+        r = config.detection_root_std_m**2
+        gain = var / (var + r)
+        mean = mean + gain * (z - mean)
+        var = var * (1.0 - gain)
     new_roots = mean + rng.standard_normal((k, 3)) * np.sqrt(var)
     pp = sample_pose_predictions(rng, motion, poses, frames_apart=ahead, check_collisions=config.check_collisions)
     counts = PredictionCounts(
