@@ -46,7 +46,7 @@ class TruthFrame:
 
 
 def sequence_backgrounds(seq: Sequence) -> dict[str, Any] | None:
-    """The sequence's empty-scene frames per camera, or None when it has none (the models seed from the median)."""
+    """The sequence's empty-scene frames per camera, or None when it has none (the models seed from an estimate)."""
     bgs = {c: seq.background_frames(c) for c in seq.cameras}
     return bgs if any(bgs.values()) else None
 

@@ -71,18 +71,38 @@ def to_processing(image: NDArray[np.uint8], shape: tuple[int, int]) -> Image:
     return out
 
 
+def normalise_gains(images: NDArray[np.uint8], stride: int = 6) -> NDArray[np.uint8]:
+    """Images of one size, each divided by its gain against their plain per-pixel median.
+
+    Parameters
+    ----------
+    images : (K, h, w, 3) uint8 array
+    stride : int
+        Sampling step of the pixels for the gain (:func:`illumination_gain`).
+
+    Returns
+    -------
+    (K, h, w, 3) uint8 array
+        The images themselves when K <= 2 (a median of two cannot tell which one changed).
+    """
+    stack = np.asarray(images)
+    if stack.ndim != 4 or stack.shape[3] != 3 or stack.dtype != np.uint8:
+        raise ValueError(f"images must be a (K, h, w, 3) uint8 array, got {stack.dtype} {stack.shape}")
+    if len(stack) <= 2:
+        return stack
+    first = np.median(stack, axis=0).astype(np.float32)
+    return np.stack([compensate(im, illumination_gain(im, first, stride)) for im in stack])
+
+
 def median_image(images: Sequence[NDArray[np.uint8]], stride: int = 6) -> Image:
     """The per-pixel, per-channel median of images of one size: an empty scene where people move.
 
-    Each image is first divided by its gain against the plain median (:func:`illumination_gain`),
+    Each image is first divided by its gain against the plain median (:func:`normalise_gains`),
     so that frames taken under different light do not shift the median where a person passed.
     """
     if not images:
         raise ValueError("median_image needs at least one image")
-    stack = np.stack([as_bgr(im) for im in images])
-    first = np.median(stack, axis=0).astype(np.float32)
-    if len(images) > 2:
-        stack = np.stack([compensate(im, illumination_gain(im, first, stride)) for im in stack])
+    stack = normalise_gains(np.stack([as_bgr(im) for im in images]), stride)
     out: Image = np.median(stack, axis=0).round().astype(np.uint8)
     return out
 

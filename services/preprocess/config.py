@@ -50,8 +50,20 @@ class PreprocessConfig:
         Update rate during warm-up; by default the chunk's own rate (0.002): a faster warm-up (0.01) learnt a
         person standing still during it into the background, so the chunk after it missed them (smoke, chunks of 25).
     seed_median_frames : int
-        Without ``background/`` frames, the model is first seeded with the per-pixel median of this many
-        frames spread evenly over the whole sequence (0: no seed).
+        Without ``background/`` frames, the model is first seeded with an estimate of the empty scene
+        made from this many frames spread evenly over the whole sequence (0: no seed; see
+        :mod:`services.preprocess.empty_scene`).
+    seed_passes : int
+        How many times the estimate, first the samples' per-pixel median, is made again without the
+        pixels of the people found in the samples (0: the plain median).
+    seed_min_samples : int
+        A pixel that fewer samples than this show without a person keeps its value in a pass.
+    seed_change_level : float
+        Grey levels: a pixel changed from one sample to the next when a channel differs by more than
+        this (the test that tells a hole a person left in the estimate from a person).
+    seed_static_fraction : float
+        A detection is such a hole when, in the median camera, fewer than this fraction of its pixels
+        changed from each neighbouring sample.
     seed_repeats : int
         How many images (background frames cycled, or the median repeated) seed the model.
     illumination_compensation : bool
@@ -207,6 +219,10 @@ class PreprocessConfig:
     warmup_frames: int = 20
     warmup_learning_rate: float = 0.002
     seed_median_frames: int = 15
+    seed_passes: int = 2
+    seed_min_samples: int = 3
+    seed_change_level: float = 20.0
+    seed_static_fraction: float = 0.03
     seed_repeats: int = 12
     illumination_compensation: bool = True
     gain_stride_px: int = 6
@@ -300,6 +316,10 @@ class PreprocessConfig:
         need(0 < self.warmup_learning_rate <= 1, "warmup_learning_rate", "in (0, 1]")
         need(self.warmup_frames >= 0, "warmup_frames", ">= 0")
         need(self.seed_median_frames >= 0, "seed_median_frames", ">= 0")
+        need(self.seed_passes >= 0, "seed_passes", ">= 0")
+        need(self.seed_min_samples >= 1, "seed_min_samples", ">= 1")
+        need(self.seed_change_level >= 0, "seed_change_level", ">= 0")
+        need(0 <= self.seed_static_fraction <= 1, "seed_static_fraction", "in [0, 1]")
         need(self.seed_repeats >= 1, "seed_repeats", ">= 1")
         need(self.gain_stride_px >= 1, "gain_stride_px", ">= 1")
         need(self.selective_update_dilate_px >= 0, "selective_update_dilate_px", ">= 0")

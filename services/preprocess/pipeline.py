@@ -11,8 +11,10 @@ The background models carry state from frame to frame, so the result of a frame 
 the models saw before it. :func:`preprocess_chunk` builds them from scratch for every chunk, from
 the sequence alone:
 
-1. seed: the camera's ``background/`` frames if it has any, else the per-pixel median of
-   ``seed_median_frames`` frames spread evenly over the *whole* sequence (``all_indices``);
+1. seed: the camera's ``background/`` frames if it has any, else the empty scene estimated from
+   ``seed_median_frames`` frames spread evenly over the *whole* sequence (``all_indices``; the
+   per-pixel median, then again without the people found in those frames:
+   :mod:`~services.preprocess.empty_scene`), the same for every chunk (:func:`empty_scene`);
 2. warm-up: the ``warmup_frames`` frames of ``all_indices`` just before the chunk's first frame
    (fewer at the start of the sequence);
 3. the chunk's frames in order.
@@ -25,6 +27,7 @@ frame by frame (it restarts the models at each chunk start) and gives identical 
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 import json
 import threading
@@ -37,11 +40,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.geometry.camera import Rig
-from services.preprocess.background import CameraBackground, median_image, to_processing
-from services.preprocess.carve import carve
+from services.preprocess.background import CameraBackground, Image, to_processing
 from services.preprocess.config import PreprocessConfig
+from services.preprocess.detect import detect_people, person_pixels
+from services.preprocess.empty_scene import estimate_empty_scene, sample_positions
 from services.preprocess.grid import VoxelLookup, make_grid, voxel_lookup
-from services.preprocess.people import Person, find_people
 from services.preprocess.results import FramePreprocess
 from services.preprocess.views import frame_views
 
@@ -50,6 +53,9 @@ ReadFrame = Callable[[str, int], NDArray[np.uint8]]
 _LOOKUPS: OrderedDict[str, VoxelLookup] = OrderedDict()
 _LOOKUPS_LOCK = threading.Lock()
 _LOOKUPS_MAX = 4
+_ESTIMATES: OrderedDict[str, list[Image | None]] = OrderedDict()
+_ESTIMATES_LOCK = threading.Lock()
+_ESTIMATES_MAX = 4
 
 
 def chunk_bounds(all_indices: Sequence[int], config: PreprocessConfig) -> list[list[int]]:
@@ -119,6 +125,71 @@ def _read(read_frame: ReadFrame, rig: Rig, camera: str, index: int) -> NDArray[n
     return img
 
 
+def _estimate_key(
+    rig: Rig, config: PreprocessConfig, samples: Sequence[NDArray[np.uint8]], own: Mapping[int, Sequence[Image]]
+) -> str:
+    """A digest of everything an estimate depends on: the rig, the configuration, the images."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(json.dumps([rig.to_dict()["cameras"], config.to_dict()], sort_keys=True).encode())
+    for c, stack in enumerate(samples):
+        h.update(f"samples {c} {stack.shape}".encode())
+        h.update(np.ascontiguousarray(stack).tobytes())
+    for c in sorted(own):
+        for img in own[c]:
+            h.update(f"own {c} {img.shape}".encode())
+            h.update(np.ascontiguousarray(img).tobytes())
+    return h.hexdigest()
+
+
+def empty_scene(
+    read_frame: ReadFrame,
+    rig: Rig,
+    lookup: VoxelLookup,
+    all_indices: Sequence[int],
+    config: PreprocessConfig,
+    backgrounds: Mapping[str, Sequence[NDArray]] | None = None,
+) -> dict[str, list[Image]]:
+    """Each camera's seed images: its own ``backgrounds`` (processing resolution), else the estimate.
+
+    The estimate (:func:`~services.preprocess.empty_scene.estimate_empty_scene`) is made from the
+    ``seed_median_frames`` frames of :func:`~services.preprocess.empty_scene.sample_positions` over
+    the whole of ``all_indices``, so every chunk of a sequence gets the same one. It is memoised in
+    this process under a digest of those frames, the rig and the configuration (a worker that runs
+    several chunks of a job makes it once); a recomputation gives the same images. Cameras get an
+    empty list when there is neither (``seed_median_frames`` = 0).
+    """
+    idx = list(all_indices)
+    own = {
+        c: [to_processing(np.asarray(im), lookup.shapes[c]) for im in backgrounds.get(cam.name, [])]
+        for c, cam in enumerate(rig.cameras)
+        if backgrounds and len(backgrounds.get(cam.name, []))
+    }
+    out = {cam.name: own.get(c, []) for c, cam in enumerate(rig.cameras)}
+    positions = sample_positions(len(idx), config.seed_median_frames)
+    if len(own) == len(rig) or not positions:
+        return out
+    samples = [
+        np.stack([to_processing(_read(read_frame, rig, cam.name, idx[p]), lookup.shapes[c]) for p in positions])
+        for c, cam in enumerate(rig.cameras)
+    ]
+    key = _estimate_key(rig, config, samples, own)
+    with _ESTIMATES_LOCK:
+        estimate = _ESTIMATES.get(key)
+        if estimate is not None:
+            _ESTIMATES.move_to_end(key)
+    if estimate is None:
+        estimate = estimate_empty_scene(samples, lookup, config, own)
+        with _ESTIMATES_LOCK:
+            _ESTIMATES[key] = estimate
+            while len(_ESTIMATES) > _ESTIMATES_MAX:
+                _ESTIMATES.popitem(last=False)
+    for c, cam in enumerate(rig.cameras):
+        img = estimate[c]
+        if c not in own and img is not None:
+            out[cam.name] = [img]
+    return out
+
+
 def start_models(
     read_frame: ReadFrame,
     rig: Rig,
@@ -131,50 +202,15 @@ def start_models(
     """Background models ready for the frame at position ``start`` of ``all_indices``: seeded, then warmed up."""
     models: dict[str, CameraBackground] = {}
     idx = list(all_indices)
-    n_seed = min(config.seed_median_frames, len(idx))
-    seed_pos = sorted({round(x) for x in np.linspace(0, len(idx) - 1, n_seed)}) if n_seed else []
+    seeds = empty_scene(read_frame, rig, lookup, idx, config, backgrounds)
     warm = idx[max(0, start - config.warmup_frames) : start]
     for c, cam in enumerate(rig.cameras):
         model = CameraBackground(config, lookup.shapes[c])
-        own = list(backgrounds.get(cam.name, [])) if backgrounds else []
-        if own:
-            model.seed(own)
-        elif seed_pos:
-            model.seed(
-                [
-                    median_image(
-                        [to_processing(_read(read_frame, rig, cam.name, idx[p]), lookup.shapes[c]) for p in seed_pos],
-                        config.gain_stride_px,
-                    )
-                ]
-            )
+        model.seed(seeds[cam.name])
         for i in warm:
             model.learn(_read(read_frame, rig, cam.name, i))
         models[cam.name] = model
     return models
-
-
-def _protect_masks(
-    lookup: VoxelLookup, people: list[Person], config: PreprocessConfig
-) -> list[NDArray[np.bool_] | None]:
-    """The people's pixels per camera at processing resolution, dilated: what selective update keeps out."""
-    if not people:
-        return [None] * lookup.n_cameras
-    flat_idx = np.concatenate([np.ravel_multi_index(p.voxels.T, lookup.grid.shape) for p in people])
-    out: list[NDArray[np.bool_] | None] = []
-    d = 2 * config.selective_update_dilate_px + 1
-    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
-    for c in range(lookup.n_cameras):
-        h, w = lookup.shapes[c]
-        px = lookup.pixel[c, flat_idx]
-        px = px[px >= 0] - lookup.offsets[c]
-        m = np.zeros(h * w, dtype=np.uint8)
-        m[px] = 1
-        m2 = m.reshape(h, w)
-        if d > 1:
-            m2 = np.asarray(cv2.dilate(m2, kernel), dtype=np.uint8)
-        out.append(m2 > 0)
-    return out
 
 
 def process_frame(
@@ -188,28 +224,13 @@ def process_frame(
     """Pre-process one frame with the cameras' background models (which it updates)."""
     c0 = time.thread_time()
     t0 = time.perf_counter()
-    prepared = []
-    masks = []
-    usable = 0
-    failed = []
-    for c, cam in enumerate(rig.cameras):
-        model = models[cam.name]
-        img = model.prepare(frames[cam.name])
-        m = model.foreground(img)
-        prepared.append(img)
-        masks.append(m)
-        bad = float(m.mean()) > config.max_foreground_fraction
-        failed.append(bad)
-        if not bad:
-            usable |= 1 << c
-    t1 = time.perf_counter()
-    carving = carve(lookup, masks, config, usable)
-    t2 = time.perf_counter()
-    people = find_people(carving.indices, lookup.grid, config, lookup, carving.used, masks)
+    det = detect_people([models[cam.name] for cam in rig.cameras], lookup, [frames[n] for n in rig.names], config)
+    masks, carving, people = det.masks, det.carving, det.people
     t3 = time.perf_counter()
-    protect = _protect_masks(lookup, people, config)
+    timings = dict(det.timings_ms)
+    protect = person_pixels(lookup, people, config.selective_update_dilate_px)
     for c, cam in enumerate(rig.cameras):
-        models[cam.name].update(prepared[c], protect[c], failed=failed[c])
+        models[cam.name].update(det.prepared[c], protect[c], failed=det.failed[c])
     t4 = time.perf_counter()
     foreground = {}
     for c, cam in enumerate(rig.cameras):
@@ -220,15 +241,14 @@ def process_frame(
     used = {cam.name for c, cam in enumerate(rig.cameras) if carving.used & (1 << c)}
     views = frame_views(people, lookup.grid, rig, frames, foreground, used, config)
     t5 = time.perf_counter()
-    timings = {
-        "background": 1e3 * (t1 - t0),
-        "carve": 1e3 * (t2 - t1),
-        "people": 1e3 * (t3 - t2),
-        "update": 1e3 * (t4 - t3),
-        "views": 1e3 * (t5 - t4),
-        "total": 1e3 * (t5 - t0),
-        "total_cpu": 1e3 * (time.thread_time() - c0),
-    }
+    timings.update(
+        {
+            "update": 1e3 * (t4 - t3),
+            "views": 1e3 * (t5 - t4),
+            "total": 1e3 * (t5 - t0),
+            "total_cpu": 1e3 * (time.thread_time() - c0),
+        }
+    )
     return FramePreprocess(
         index=int(index),
         people=tuple(p.detection for p in people),
@@ -261,7 +281,8 @@ def preprocess_chunk(
         Every frame index of the sequence, increasing.
     config : PreprocessConfig
     backgrounds : mapping of camera name to images, optional
-        Empty-scene frames (full size) per camera; cameras without any are seeded by the median.
+        Empty-scene frames (full size) per camera; cameras without any are seeded with the
+        empty scene estimated from the sequence (:func:`empty_scene`).
     progress : callable, optional
         Called with 1 after each frame.
 

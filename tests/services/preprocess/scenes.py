@@ -35,17 +35,24 @@ def renderer() -> ModelRenderer:
 
 @dataclass
 class Walker:
-    """A person moving on a straight line from ``start`` to ``end`` (torso centre, metres) over the scene."""
+    """A person moving on a straight line from ``start`` to ``end`` (torso centre, metres) over the scene.
+
+    ``wait = (a, b)``: the person stands at ``start`` for the first fraction ``a`` of the scene and at
+    ``end`` for the last fraction ``b`` (still moving their arms), walking in between.
+    """
 
     start: tuple[float, float, float]
     end: tuple[float, float, float]
     color: tuple[int, int, int]
     legs: bool = True
     wave: float = 0.8
+    wait: tuple[float, float] = (0.0, 0.0)
 
     def root(self, t: float) -> NDArray[np.float64]:
         a, b = np.array(self.start), np.array(self.end)
-        out: NDArray[np.float64] = a + (b - a) * t
+        t0, t1 = self.wait[0], 1.0 - self.wait[1]
+        u = float(np.clip((t - t0) / (t1 - t0), 0.0, 1.0)) if t1 > t0 else float(t >= t0)
+        out: NDArray[np.float64] = a + (b - a) * u
         return out
 
     def pose(self, k: int) -> NDArray[np.float64]:

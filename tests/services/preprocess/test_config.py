@@ -47,6 +47,9 @@ def test_integers_given_for_floats_are_stored_as_floats():
         ({"max_person_volume_m3": 0.01}, "max_person_volume_m3 must be > min_person_volume_m3"),
         ({"camera_keep_confirmed_m3": -1.0}, "camera_keep_confirmed_m3 must be >= 0"),
         ({"grid_side_margin_m": -0.1}, "grid_side_margin_m must be >= 0"),
+        ({"seed_passes": -1}, "seed_passes must be >= 0"),
+        ({"seed_min_samples": 0}, "seed_min_samples must be >= 1"),
+        ({"seed_static_fraction": 1.5}, r"seed_static_fraction must be in \[0, 1\]"),
     ],
 )
 def test_invalid_values_are_refused_naming_the_parameter(kwargs, message):
