@@ -7,6 +7,8 @@ Robustness measures, each a parameter of :class:`~services.preprocess.config.Pre
 * each frame is divided by its per-channel gain against the seed image (the median of the pixel
   ratios on a sparse grid), so that a global change of illumination is not foreground; pixels
   that the change saturated (or blackened) cannot be restored and are not foreground either;
+* then by a smooth local gain field (:func:`local_gain`), so that a lamp that moves or flickers does
+  not make the floor under it foreground;
 * MOG2's shadow detection: shadow pixels (a darker copy of the background's colour) are background,
   but only where they keep the background's texture (:func:`untextured_shadows`): a grey coat on
   a grey floor is a darker copy of its colour too, and MOG2 alone would call it shadow;
@@ -126,6 +128,61 @@ def illumination_gain(image: Image, reference: NDArray[np.float32], stride: int)
         if ok.sum() >= 16:
             gain[ch] = float(np.median(a[ok, ch] / r[ok, ch]))
     return np.clip(gain, 0.05, 20.0)
+
+
+def _median_last_axis(a: NDArray[np.float32]) -> NDArray[np.float32]:
+    """The median along the last axis ignoring NaN (NaN where a row has none), without warnings."""
+    s = np.sort(a, axis=-1)  # NaN sorts last
+    n = np.isfinite(s).sum(axis=-1)
+    lo = np.take_along_axis(s, (np.maximum(n - 1, 0) // 2)[..., None], axis=-1)[..., 0]
+    hi = np.take_along_axis(s, (n // 2)[..., None].clip(max=s.shape[-1] - 1), axis=-1)[..., 0]
+    out: NDArray[np.float32] = np.where(n > 0, 0.5 * (lo + hi), np.nan).astype(np.float32)
+    return out
+
+
+def local_gain(image: Image, reference: NDArray[np.float32], block: int, median_blocks: int) -> NDArray[np.float32]:
+    """The smooth gain field of ``image`` against ``reference``: local light (a lamp), not objects.
+
+    Per block of ``block`` x ``block`` pixels, the median ratio of the grey levels (pixels near black
+    or saturated in the reference ignored; a block needs a quarter of its pixels, else it has no
+    value); then per block the median over the ``median_blocks`` x ``median_blocks`` blocks around
+    it, so that an object covering fewer than half of them (a person) does not count; then a
+    Gaussian of one block and bilinear interpolation to every pixel.
+
+    Parameters
+    ----------
+    image : (h, w, 3) uint8 array
+    reference : (h, w, 3) float array
+    block : int
+        Pixels, >= 2.
+    median_blocks : int
+        Odd, >= 1.
+
+    Returns
+    -------
+    (h, w) float32 array
+        Clipped to [0.2, 5]; 1 where no block around has a value.
+    """
+    a = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    r = cv2.cvtColor(np.clip(reference, 0, 255).astype(np.uint8), cv2.COLOR_BGR2GRAY).astype(np.float32)
+    h, w = a.shape
+    nr, nc = max(1, h // block), max(1, w // block)
+    bh, bw = min(block, h), min(block, w)
+    ok = (r >= _GAIN_RANGE[0]) & (r <= _GAIN_RANGE[1]) & (a < 255)
+    ratio = np.where(ok, (a + 1.0) / (r + 1.0), np.nan).astype(np.float32)
+    blocks = ratio[: nr * bh, : nc * bw].reshape(nr, bh, nc, bw).transpose(0, 2, 1, 3).reshape(nr, nc, -1)
+    g = _median_last_axis(blocks)
+    g[np.isfinite(blocks).sum(axis=2) < (bh * bw) // 4] = np.nan
+    pad = median_blocks // 2
+    windows = np.lib.stride_tricks.sliding_window_view(
+        np.pad(g, pad, mode="constant", constant_values=np.nan), (median_blocks, median_blocks)
+    )
+    gm = _median_last_axis(windows.reshape(nr, nc, -1))
+    gm = np.where(np.isfinite(gm), gm, 1.0).astype(np.float32)
+    gm = np.asarray(cv2.GaussianBlur(gm, (0, 0), 1.0, borderType=cv2.BORDER_REPLICATE), dtype=np.float32)
+    field = np.asarray(cv2.resize(gm, (w, h), interpolation=cv2.INTER_LINEAR), dtype=np.float32)
+    out: NDArray[np.float32] = np.clip(field, 0.2, 5.0)
+    return out
 
 
 def compensate(image: Image, gain: NDArray[np.float64]) -> Image:
@@ -254,6 +311,11 @@ class CameraBackground:
                     clipped = clipped_pixels(img, self.reference, gain)
                     self.unreliable = clipped if clipped.any() else None
                 img = compensate(img, gain)
+                if self.config.local_gain_block_px:
+                    field = local_gain(
+                        img, self.reference, self.config.local_gain_block_px, self.config.local_gain_median_blocks
+                    )
+                    img = np.asarray(cv2.divide(img, cv2.merge([field, field, field]), dtype=cv2.CV_8U), dtype=np.uint8)
         return img
 
     def seed(self, images: Sequence[NDArray[np.uint8]]) -> None:

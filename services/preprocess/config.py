@@ -71,6 +71,13 @@ class PreprocessConfig:
         before subtraction, so that global brightness changes are not foreground.
     gain_stride_px : int
         Sampling step of the pixels for the gain, at processing resolution.
+    local_gain_block_px : int
+        Then divide each frame by a smooth local gain field against the seed image (a lamp that
+        moves or flickers), measured in blocks of this many pixels at processing resolution (0:
+        none; :func:`services.preprocess.background.local_gain`).
+    local_gain_median_blocks : int
+        The field is the median of the blocks' gains over this many blocks square (odd), so that
+        an object covering fewer than half of them does not count.
     selective_update : bool
         Do not learn the pixels of detected people into the background (their pixels are replaced by
         the model's background image for the update), so that a person standing still stays foreground.
@@ -226,6 +233,8 @@ class PreprocessConfig:
     seed_repeats: int = 12
     illumination_compensation: bool = True
     gain_stride_px: int = 6
+    local_gain_block_px: int = 20
+    local_gain_median_blocks: int = 5
     selective_update: bool = True
     selective_update_dilate_px: int = 5
     max_foreground_fraction: float = 0.5
@@ -322,6 +331,12 @@ class PreprocessConfig:
         need(0 <= self.seed_static_fraction <= 1, "seed_static_fraction", "in [0, 1]")
         need(self.seed_repeats >= 1, "seed_repeats", ">= 1")
         need(self.gain_stride_px >= 1, "gain_stride_px", ">= 1")
+        need(self.local_gain_block_px == 0 or self.local_gain_block_px >= 2, "local_gain_block_px", "0 or >= 2")
+        need(
+            self.local_gain_median_blocks >= 1 and self.local_gain_median_blocks % 2 == 1,
+            "local_gain_median_blocks",
+            "an odd number >= 1",
+        )
         need(self.selective_update_dilate_px >= 0, "selective_update_dilate_px", ">= 0")
         need(0 < self.max_foreground_fraction <= 1, "max_foreground_fraction", "in (0, 1]")
         need(0 < self.failed_learning_rate <= 1, "failed_learning_rate", "in (0, 1]")

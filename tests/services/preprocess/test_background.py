@@ -191,3 +191,39 @@ def test_the_texture_test_finds_a_grey_coat_that_mog2_calls_shadow(rng):
     # the cast shadow stays background (as much as MOG2 alone calls it so)
     inner = (slice(14, 26), slice(14, 46))
     assert found[7][inner].mean() <= found[0][inner].mean() + 0.02
+
+
+def _lamp(shape=SHAPE, peak=0.5, centre=(80, 110), sigma=60.0):
+    """A smooth bright patch: the gain of a lamp's light over the image."""
+    yy, xx = np.mgrid[: shape[0], : shape[1]]
+    return 1.0 + peak * np.exp(-((yy - centre[0]) ** 2 + (xx - centre[1]) ** 2) / (2 * sigma**2))
+
+
+def test_local_gain_follows_a_lamp_but_not_a_person(rng):
+    from services.preprocess.background import local_gain
+
+    ref = rng.uniform(40, 170, size=(*SHAPE, 3)).astype(np.float32)
+    lamp = _lamp()
+    img = np.clip(ref * lamp[..., None], 0, 255).astype(np.uint8)
+    img[30:100, 40:60] = (30, 30, 200)
+    field = local_gain(img, ref, 10, 5)
+    assert field.shape == SHAPE and field.dtype == np.float32
+    assert np.abs(field - lamp).max() < 0.12
+    # the person (2 x 7 blocks) does not bend the field: their own ratio is far from it
+    assert np.abs(field - lamp)[30:100, 40:60].max() < 0.1
+    np.testing.assert_allclose(local_gain(ref.astype(np.uint8), ref, 10, 5), 1.0, atol=0.02)
+
+
+def test_with_the_local_gain_a_lamp_is_not_foreground_and_a_person_still_is(rng):
+    base, frames = _scene(rng, 12)
+    seed = [np.clip(base + rng.normal(0, 2.0, base.shape), 0, 255).astype(np.uint8) for _ in range(3)]
+    lit = [np.clip(f * _lamp()[..., None], 0, 255).astype(np.uint8) for f in frames]
+    person = np.zeros(SHAPE, bool)
+    person[40:90, 10 + 4 * 11 : 30 + 4 * 11] = True
+    for block, expect_floor in ((10, 0.01), (0, 0.2)):
+        model = CameraBackground(PreprocessConfig(local_gain_block_px=block), SHAPE)
+        model.seed(seed)
+        mask = _run(model, lit)[-1]
+        floor = mask[~person].mean()
+        assert (floor < expect_floor) if block else (floor > expect_floor), (block, floor)
+        assert mask[person].mean() > 0.9

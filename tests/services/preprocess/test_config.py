@@ -50,6 +50,8 @@ def test_integers_given_for_floats_are_stored_as_floats():
         ({"seed_passes": -1}, "seed_passes must be >= 0"),
         ({"seed_min_samples": 0}, "seed_min_samples must be >= 1"),
         ({"seed_static_fraction": 1.5}, r"seed_static_fraction must be in \[0, 1\]"),
+        ({"local_gain_block_px": 1}, "local_gain_block_px must be 0 or >= 2"),
+        ({"local_gain_median_blocks": 4}, "local_gain_median_blocks must be an odd number >= 1"),
     ],
 )
 def test_invalid_values_are_refused_naming_the_parameter(kwargs, message):
