@@ -37,12 +37,13 @@ $(STAMP): pyproject.toml $(BIN)/python $(APT_STAMP)
 
 DEMO_DIR ?= out/demo
 
-# synthesise a 2 s scene (with empty-scene frames for the background model), build the tiny
-# exemplar library, run the s-det job on the embedded default (SQLite database and broker, a local
-# worker pool) and print its result; then the rendering benchmark
+# synthesise a 2 s scene (no empty-scene frames: the background model starts from an estimate
+# made from the sequence), build the tiny exemplar library, run the s-det job on the embedded
+# default (SQLite database and broker, a local worker pool) and print its result; then the
+# rendering benchmark
 demo: install
 	rm -rf $(DEMO_DIR)
-	$(BIN)/posetrellis synth --preset smoke --out $(DEMO_DIR) --seed 0 --empty-frames 10
+	$(BIN)/posetrellis synth --preset smoke --out $(DEMO_DIR) --seed 0
 	$(BIN)/posetrellis library build --preset tiny --out $(DEMO_DIR)/tiny.ptlib
 	POSETRELLIS_HOME=$(abspath $(DEMO_DIR))/home $(BIN)/posetrellis run $(DEMO_DIR)/smoke_000 --config s-det \
 		--library $(DEMO_DIR)/tiny.ptlib --out $(DEMO_DIR)/result.json

@@ -2,7 +2,8 @@
 
 Presets (:data:`PRESETS`):
 
-* ``smoke``: one 2 s sequence of procedural motion (no data needed), for tests and the demo.
+* ``smoke``: one 2 s sequence of procedural motion (no data needed), for tests and the demo; its
+  person walks first (then waves and turns in longer cuts).
 * ``station12``: 12 sequences of about 10 s drawn from the *benchmark* clips of the split file
   (:data:`SPLIT_FILE`), each a chain of clips (walking, turning, waving, pointing and other
   gesticulation) following a fixed recipe; sequences 2 and 7 chain turning clips until the torso
@@ -401,7 +402,9 @@ def plan_sequences(options: SynthOptions) -> list[SequencePlan]:
                 seconds,
                 fps,
                 seed=_seed(seed, j),
-                actions=("wave", "turn360", "walk") if j == 0 else None,
+                # walking first: a person who never leaves their place cannot be told from the
+                # background without empty-scene frames, and smoke is made without them
+                actions=("walk", "wave", "turn360") if j == 0 else None,
                 name=f"procedural{j}",
             )
             for j in range(options.people)
