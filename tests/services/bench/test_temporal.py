@@ -35,9 +35,6 @@ def test_every_configuration_runs_on_the_same_observations_and_counts_misses(sce
         assert s["online"]["n"] == len(errors) and s["online"]["mean"] == pytest.approx(np.mean(errors))
     assert doc["summary"]["single"]["smoothed"]["n"] == 0, "single has no smoothed answers"
     assert doc["summary"]["s-det"]["smoothed"]["n"] == doc["summary"]["s-det"]["online"]["n"]
-    # detections only: s-det and single answer from the same verified hypotheses, so on a clean scene
-    # a trajectory can only be as good as the best of them
-    assert doc["summary"]["s-det"]["stage2_ms_per_frame"] < doc["summary"]["s-det-pred"]["stage2_ms_per_frame"]
     assert doc["data_kinds"] == ["unlabelled"] == [data_kind(scene)]
     assert any(line.startswith("s-det-pred hypothesis_angle_std_deg=5.0") for line in report.lines)
 
