@@ -26,9 +26,18 @@ def small_rig(scale: float = 0.5) -> Rig:
 
 
 def write_scene(
-    root: Path, n_frames: int = 12, people: int = 1, seed: int = 0, scale: float = 0.5, corrupt_frame: int | None = None
+    root: Path,
+    n_frames: int = 12,
+    people: int = 1,
+    seed: int = 0,
+    scale: float = 0.5,
+    corrupt_frame: int | None = None,
+    walks: list[tuple[tuple[float, float], tuple[float, float]]] | None = None,
 ) -> Path:
-    """Write a sequence of ``people`` walking model figures; returns ``root``."""
+    """Write a sequence of ``people`` walking model figures; returns ``root``.
+
+    ``walks`` gives each person's start ``(x, y)`` and step per frame ``(dx, dy)``, metres (default:
+    apart, walking the same way)."""
     rng = np.random.default_rng(seed)
     rig = small_rig(scale)
     write_calibration(rig, root / "calibration.json")
@@ -38,6 +47,10 @@ def write_scene(
         base = rng.integers(40, 200, size=(cam.height // 8 + 1, cam.width // 8 + 1, 3)).astype(np.uint8)
         backgrounds[cam.name] = np.kron(base, np.ones((8, 8, 1), np.uint8))[: cam.height, : cam.width]
     starts = [np.array([-0.9 + 1.6 * k, -0.6 + 0.9 * k, 1.15]) for k in range(people)]
+    steps = [np.array([0.04, 0.02, 0.0])] * people
+    if walks is not None:
+        starts = [np.array([x, y, 1.15]) for (x, y), _ in walks]
+        steps = [np.array([dx, dy, 0.0]) for _, (dx, dy) in walks]
     gt: dict[int, dict[int, np.ndarray]] = {}
     for i in range(n_frames):
         gt[i] = {}
@@ -48,7 +61,7 @@ def write_scene(
             p[POSE_INDEX["l_shoulder_phi"]] = 0.5 + 0.4 * np.sin(0.5 * i + k)
             p[POSE_INDEX["r_shoulder_theta"]] = 0.6 + 0.5 * np.cos(0.4 * i)
             p[POSE_INDEX["r_elbow_theta"]] = 0.8
-            person_root = starts[k] + [0.04 * i, 0.02 * i, 0.0]
+            person_root = starts[k] + steps[k] * i
             poses.append(p)
             roots.append(person_root)
             gt[i][k] = forward_kinematics(p, person_root)[0]

@@ -205,3 +205,41 @@ def test_two_people_crossing_keep_their_identities(config):
         side.setdefault(a.person_id, set()).add(y < 0)
     assert sorted(side) == [0, 1] and all(len(v) == 1 for v in side.values()), side
     assert max(a.smoothed.error_cm for a in answers) < 5.0
+
+
+def test_two_rendered_people_crossing_keep_their_identities(tmp_path, tiny_library_path):
+    """Two model figures walk past each other 0.6 m apart (pre-processing merges them for a few frames);
+    through the whole job (stage 1 and the List Viterbi) each track stays on its own side."""
+    from pathlib import Path
+
+    from services.hypotheses import load_library
+    from services.io.sequence import open_sequence
+    from services.pipeline.config import LibraryRef
+    from services.pipeline.run import run_direct
+    from tests.helpers.scenes import write_scene
+
+    root = write_scene(
+        Path(tmp_path) / "cross",
+        n_frames=18,
+        people=2,
+        seed=4,
+        walks=[((-0.85, -0.3), (0.1, 0.0)), ((0.85, 0.3), (-0.1, 0.0))],
+    )
+    lib = load_library(tiny_library_path)
+    config = job_config(
+        "s-det",
+        {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}, "verify": {"max_hypotheses": 60}},
+        chunk_size=6,
+        library=LibraryRef(str(tiny_library_path), lib.content_hash),
+    )
+    with open_sequence(root) as seq:
+        doc = run_direct(seq, config, library=lib)
+    side: dict[int, set[bool]] = {}
+    for f in doc["frames"]:
+        for p in f["people"]:
+            side.setdefault(p["id"], set()).add(p["root"][1] < 0)
+    assert sorted(side) == [0, 1], "no track lost and started again"
+    assert side == {0: {True}, 1: {False}}, side
+    first, last = doc["frames"][0]["people"], doc["frames"][-1]["people"]
+    assert {p["id"]: p["root"][0] < 0 for p in first} == {0: True, 1: False}
+    assert {p["id"]: p["root"][0] < 0 for p in last} == {0: False, 1: True}, "they did cross"
