@@ -111,13 +111,14 @@ def bench_temporal(
             if gt is None:
                 raise ValueError(f"{path}: no groundtruth.json; bench temporal needs ground truth")
             indices = list(seq.indices)[: frames or None]
+            wanted = set(indices)
             backgrounds = sequence_backgrounds(seq)
             t0 = time.process_time()
             observations = []
             chunks = job_chunks(seq.indices, detect_config)
             bar = tqdm(total=len(indices), desc=f"{path.name} stage 1", disable=not progress, leave=False)
             for chunk in chunks:
-                chunk = [i for i in chunk if i in set(indices)]
+                chunk = [i for i in chunk if i in wanted]
                 if not chunk:
                     continue
                 observations.extend(

@@ -32,6 +32,13 @@ def _array(v: Any, shape: tuple[int, ...]) -> NDArray[np.float64] | None:
     return None if v is None else np.asarray(v, dtype=np.float64).reshape(shape)
 
 
+def _required(v: Any, shape: tuple[int, ...], what: str) -> NDArray[np.float64]:
+    out = _array(v, shape)
+    if out is None:
+        raise ValueError(f"not a temporal-stage checkpoint: {what} is missing")
+    return out
+
+
 def _pose(p: Pose3D | None) -> dict[str, Any] | None:
     if p is None:
         return None
@@ -41,10 +48,11 @@ def _pose(p: Pose3D | None) -> dict[str, Any] | None:
 def _unpose(d: dict[str, Any] | None) -> Pose3D | None:
     if d is None:
         return None
-    root = _array(d["root"], (3,))
-    assert root is not None
     return Pose3D(
-        root=root, angles=_array(d["angles"], (13,)), joints=_array(d["joints"], (8, 3)), error_cm=d["error_cm"]
+        root=_required(d["root"], (3,), "an answer's root"),
+        angles=_array(d["angles"], (13,)),
+        joints=_array(d["joints"], (8, 3)),
+        error_cm=d["error_cm"],
     )
 
 
@@ -63,7 +71,8 @@ def _answer(a: PersonAnswer) -> dict[str, Any]:
 
 def _unanswer(d: dict[str, Any]) -> PersonAnswer:
     online = _unpose(d["online"])
-    assert online is not None
+    if online is None:
+        raise ValueError("not a temporal-stage checkpoint: an answer has no on-line pose")
     return PersonAnswer(
         frame_index=int(d["frame_index"]),
         person_id=int(d["person_id"]),
@@ -144,8 +153,7 @@ def decode_temporal_state(blob: bytes) -> TemporalState:
             prefix = f"t{k}.lv."
             lv = WindowState.from_arrays({n[len(prefix) :]: z[n] for n in z.files if n.startswith(prefix)})
             window = TrackWindow(int(d["id"]), z[f"t{k}.frames"], nodes, lv, int(d["window"]["last_found"]))
-        root = _array(d["root"], (3,))
-        assert root is not None
+        root = _required(d["root"], (3,), "a track's root")
         pending = tuple(Pending(_unanswer(p["answer"]), _array(p["truth"], (8, 3))) for p in d["pending"])
         tracks.append(Track(int(d["id"]), root, int(d["last_seen"]), window, pending))
     return TemporalState(
