@@ -14,6 +14,14 @@ Every variable has the prefix ``POSETRELLIS_``:
     ``redis://127.0.0.1:6379/0``.
 ``POSETRELLIS_DATA``
     The real data folder for benchmarks (default ``../shared/data`` beside the checkout, if present).
+``POSETRELLIS_LIBRARY``
+    The server's default exemplar library for jobs that name none: the name of a registered library
+    (``posetrellis library register``) or the path of a library file (registered under its file
+    name on first use). Unset: every job must name one, or ask for ``config: track-only``.
+``POSETRELLIS_MAX_UPLOAD_BYTES``, ``POSETRELLIS_ARCHIVE_MAX_MEMBERS``, ``..._MAX_BYTES``, ``..._MAX_RATIO``
+    What one sequence upload may be: its request body (default 8 GiB; a larger declared
+    ``Content-Length`` is answered 413 before anything is read), and what its archive may unpack
+    to (200 000 members, 32 GiB, 10 times the archive's size), enforced while extracting.
 """
 
 from __future__ import annotations
@@ -21,9 +29,13 @@ from __future__ import annotations
 import os
 from functools import lru_cache
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pydantic import Field
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+if TYPE_CHECKING:
+    from services.io.sequence import ArchiveLimits
 
 
 class Settings(BaseSettings):
@@ -43,6 +55,13 @@ class Settings(BaseSettings):
     """The temporal configurations' trajectory stage stores its whole state (tens of MB per person at
     N = 500) every this many frames; answers are committed every 5 frames regardless."""
 
+    library: str | None = None
+    """The default exemplar library: a registered name or a library file (see the module docstring)."""
+    max_upload_bytes: int = Field(default=8 * 1024**3, ge=1)
+    archive_max_members: int = Field(default=200_000, ge=1)
+    archive_max_bytes: int = Field(default=32 * 1024**3, ge=1)
+    archive_max_ratio: float = Field(default=10.0, gt=0)
+
     def model_post_init(self, __context: object) -> None:
         home = Path(os.path.expanduser(str(self.home)))
         object.__setattr__(self, "home", home)
@@ -55,6 +74,15 @@ class Settings(BaseSettings):
     def embedded_broker(self) -> bool:
         """Whether the broker needs no server (SQLite or the filesystem transport)."""
         return self.broker_url.startswith(("sqla+sqlite", "filesystem"))
+
+    @property
+    def archive_limits(self) -> ArchiveLimits:
+        """The limits every uploaded archive is extracted within."""
+        from services.io.sequence import ArchiveLimits
+
+        return ArchiveLimits(
+            max_members=self.archive_max_members, max_bytes=self.archive_max_bytes, max_ratio=self.archive_max_ratio
+        )
 
     @property
     def sequences_dir(self) -> Path:

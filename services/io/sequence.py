@@ -20,12 +20,15 @@ Every camera must have the same frame indices. ``groundtruth.json``::
 from __future__ import annotations
 
 import contextlib
+import gzip
 import os
 import re
 import shutil
+import stat
 import tarfile
 import tempfile
 import zipfile
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -221,37 +224,162 @@ def _find_root(folder: Path) -> Path:
     raise FormatError(f"{folder}: no calibration.json at the top level (or inside a single folder)")
 
 
-def _safe_extract(archive: Path, dest: Path) -> None:
+@dataclass(frozen=True)
+class ArchiveLimits:
+    """What an archive may hold, enforced while it is extracted (archive bombs are cut off, not unpacked).
+
+    Attributes
+    ----------
+    max_members : int
+        Entries (files and folders).
+    max_bytes : int
+        Total uncompressed bytes.
+    max_ratio : float
+        Uncompressed bytes per archive byte, checked once more than ``ratio_floor_bytes`` are out
+        (image and video frames hardly compress; a small archive of JSON may).
+    ratio_floor_bytes : int
+    """
+
+    max_members: int = 200_000
+    max_bytes: int = 32 * 1024**3
+    max_ratio: float = 10.0
+    ratio_floor_bytes: int = 16 * 1024**2
+
+    def __post_init__(self) -> None:
+        for name in ("max_members", "max_bytes", "ratio_floor_bytes"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"ArchiveLimits.{name} must be positive, got {getattr(self, name)!r}")
+        if not self.max_ratio > 0:
+            raise ValueError(f"ArchiveLimits.max_ratio must be positive, got {self.max_ratio!r}")
+
+
+class _Budget:
+    """The running totals of one extraction against its limits."""
+
+    def __init__(self, archive: Path, limits: ArchiveLimits) -> None:
+        self.archive, self.limits = archive, limits
+        self.size = max(1, archive.stat().st_size)
+        self.members = 0
+        self.written = 0
+
+    def member(self, name: str) -> None:
+        self.members += 1
+        if self.members > self.limits.max_members:
+            raise FormatError(
+                f"{self.archive.name}: more than {self.limits.max_members} members (at {name!r}); "
+                "a sequence archive holds its frames, calibration and ground truth only"
+            )
+
+    def add(self, name: str, n: int) -> None:
+        self.written += n
+        lim = self.limits
+        if self.written > lim.max_bytes:
+            raise FormatError(
+                f"{self.archive.name}: more than {lim.max_bytes} bytes uncompressed (at {name!r}); "
+                "split the sequence or raise POSETRELLIS_ARCHIVE_MAX_BYTES"
+            )
+        if self.written > lim.ratio_floor_bytes and self.written > lim.max_ratio * self.size:
+            raise FormatError(
+                f"{self.archive.name}: unpacks to more than {lim.max_ratio:g} times its size (at {name!r}, "
+                f"{self.written} bytes from {self.size}); frames compress far less, so this looks like an archive bomb"
+            )
+
+
+def _copy_member(src: Any, target: Path, name: str, budget: _Budget) -> None:
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with target.open("xb") as out:
+        while block := src.read(1 << 20):
+            budget.add(name, len(block))
+            out.write(block)
+
+
+def _safe_extract(archive: Path, dest: Path, limits: ArchiveLimits | None = None) -> None:
+    """Extract ``archive`` into ``dest``: regular files and folders only, inside ``dest``, within ``limits``.
+
+    Raises
+    ------
+    FormatError
+        Naming the member and the problem; what was extracted so far is left for the caller to remove.
+    """
+    lim = limits or ArchiveLimits()
+    budget = _Budget(archive, lim)
     dest_resolved = dest.resolve()
 
-    def check(name: str) -> None:
+    def target_of(name: str) -> Path:
         target = (dest / name).resolve()
         if target != dest_resolved and dest_resolved not in target.parents:
-            raise FormatError(f"{archive}: member {name!r} would be written outside the archive's folder")
+            raise FormatError(f"{archive.name}: member {name!r} would be written outside the archive's folder")
+        return target
 
     name = archive.name.lower()
     if name.endswith(".zip"):
         try:
             with zipfile.ZipFile(archive) as zf:
-                for member in zf.namelist():
-                    check(member)
-                zf.extractall(dest)
-        except zipfile.BadZipFile as exc:
-            raise FormatError(f"{archive}: not a valid zip archive ({exc})") from None
+                infos = zf.infolist()
+                if len(infos) > lim.max_members:
+                    budget.member(infos[lim.max_members].filename)
+                for info in infos:
+                    target = target_of(info.filename)
+                    mode = info.external_attr >> 16
+                    if stat.S_ISLNK(mode):
+                        raise FormatError(
+                            f"{archive.name}: member {info.filename!r} is a symbolic link; only files and folders "
+                            "are allowed"
+                        )
+                    if mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                        raise FormatError(
+                            f"{archive.name}: member {info.filename!r} is a device or other special file; only files "
+                            "and folders are allowed"
+                        )
+                    budget.member(info.filename)
+                    if info.is_dir():
+                        target.mkdir(parents=True, exist_ok=True)
+                        continue
+                    with zf.open(info) as src:
+                        _copy_member(src, target, info.filename, budget)
+        except (zipfile.BadZipFile, NotImplementedError, EOFError, zlib.error) as exc:
+            raise FormatError(f"{archive.name}: not a valid zip archive ({exc})") from None
+        except FileExistsError as exc:
+            raise FormatError(f"{archive.name}: member {Path(str(exc.filename)).name!r} appears twice") from None
     elif name.endswith((".tar.gz", ".tgz", ".tar")):
         try:
             with tarfile.open(archive) as tf:
-                for m in tf.getmembers():
-                    check(m.name)
-                    if m.issym() or m.islnk() or m.isdev():
+                # members one at a time, as the stream goes: a tar has no index to check first
+                for m in tf:
+                    budget.member(m.name)
+                    target = target_of(m.name)
+                    if m.isdir():
+                        target.mkdir(parents=True, exist_ok=True)
+                        continue
+                    if not m.isreg():
                         raise FormatError(
-                            f"{archive}: member {m.name!r} is a link or device; only files and folders are allowed"
+                            f"{archive.name}: member {m.name!r} is a link or device; only files and folders are allowed"
                         )
-                tf.extractall(dest, filter="data")
-        except tarfile.TarError as exc:
-            raise FormatError(f"{archive}: not a valid tar archive ({exc})") from None
+                    member = tf.extractfile(m)
+                    if member is None:
+                        raise FormatError(f"{archive.name}: member {m.name!r} cannot be read")
+                    with member:
+                        _copy_member(member, target, m.name, budget)
+        except FileExistsError as exc:
+            raise FormatError(f"{archive.name}: member {Path(str(exc.filename)).name!r} appears twice") from None
+        except (tarfile.TarError, EOFError, zlib.error, gzip.BadGzipFile) as exc:
+            raise FormatError(f"{archive.name}: not a valid tar archive ({exc})") from None
     else:
-        raise FormatError(f"{archive}: a sequence is a directory or a .zip / .tar.gz of one")
+        raise FormatError(f"{archive.name}: a sequence is a directory or a .zip / .tar.gz of one")
+
+
+def extract_archive(
+    archive: str | os.PathLike[str], dest: str | os.PathLike[str], limits: ArchiveLimits | None = None
+) -> None:
+    """Extract a sequence archive (``.zip``, ``.tar.gz``, ``.tgz``, ``.tar``) into the empty folder ``dest``,
+    refusing links, devices, members outside ``dest`` and archives beyond ``limits`` while it goes.
+
+    Raises
+    ------
+    FormatError
+        Naming the archive, the member and what is wrong.
+    """
+    _safe_extract(Path(archive), Path(dest), limits)
 
 
 def load_sequence(root: str | os.PathLike[str]) -> Sequence:
@@ -336,6 +464,79 @@ def load_sequence(root: str | os.PathLike[str]) -> Sequence:
     return Sequence(
         root=folder, rig=rig, indices=indices, source=source, groundtruth=gt, _frame_files=frame_files, _videos=videos
     )
+
+
+_PNG_END = b"IEND\xaeB`\x82"
+
+
+def _decode_image(path: Path) -> NDArray[np.uint8]:
+    """Decode one image file completely, refusing truncated files (OpenCV decodes a cut-off JPEG with
+    grey rows and only a warning, which silently moves the person's silhouette)."""
+    data = path.read_bytes()
+    ext = path.suffix.lower()
+    if ext == ".png" and not data.rstrip(b"\0").endswith(_PNG_END):
+        raise FormatError(f"{path}: truncated PNG (no IEND chunk at its end)")
+    if ext in (".jpg", ".jpeg") and b"\xff\xd9" not in data[-64:]:
+        raise FormatError(f"{path}: truncated JPEG (no end-of-image marker at its end)")
+    img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise FormatError(f"{path}: not a readable image")
+    return np.asarray(img)
+
+
+def _count_video_frames(path: Path) -> int:
+    cap = cv2.VideoCapture(str(path))
+    try:
+        n = 0
+        while cap.grab():
+            n += 1
+        return n
+    finally:
+        cap.release()
+
+
+def check_frames(seq: Sequence) -> None:
+    """Decode every frame of every camera, and every empty-scene frame, not only the first: a sequence is
+    accepted only if its jobs can read all of it.
+
+    Frames must be complete images of the calibrated size; videos must decode to the frame count they
+    report, the same for every camera.
+
+    Raises
+    ------
+    FormatError
+        Naming the file and the problem.
+    """
+    if seq.source == "frames":
+        for cam in seq.cameras:
+            for i in seq.indices:
+                path = seq._frame_files[cam][i]
+                img = _decode_image(path)
+                _check_size(seq.rig, cam, img.shape[1], img.shape[0], path)
+    else:
+        counts = {}
+        for cam in seq.cameras:
+            path = seq._videos[cam]
+            cap = cv2.VideoCapture(str(path))
+            reported = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+            cap.release()
+            counts[cam] = _count_video_frames(path)
+            if counts[cam] < reported:
+                raise FormatError(f"{path}: reports {reported} frames but only {counts[cam]} decode")
+        first = seq.cameras[0]
+        for cam in seq.cameras[1:]:
+            if counts[cam] != counts[first]:
+                raise FormatError(
+                    f"{seq._videos[cam]}: {counts[cam]} frames, but {seq._videos[first].name} has {counts[first]}; "
+                    "every camera needs the same frames"
+                )
+    for cam in seq.cameras:
+        folder = seq.root / "background" / cam
+        if folder.is_dir():
+            for p in sorted(folder.iterdir()):
+                if p.suffix.lower() in _IMAGE_EXT:
+                    img = _decode_image(p)
+                    _check_size(seq.rig, cam, img.shape[1], img.shape[0], p)
 
 
 def _check_size(rig: Rig, cam: str, w: int, h: int, path: Path) -> None:

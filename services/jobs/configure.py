@@ -37,11 +37,12 @@ def resolve_config(
     *,
     seed: int | None = None,
     chunk_size: int | None = None,
-    library: str | os.PathLike[str] | None = None,
+    library: str | os.PathLike[str] | LibraryRef | None = None,
     likelihoods: str | os.PathLike[str] | None = None,
     motion: str | os.PathLike[str] | None = None,
 ) -> PipelineConfig:
-    """:func:`~services.pipeline.config.job_config` with the library, likelihoods and motion model read from files.
+    """:func:`~services.pipeline.config.job_config` with the library, likelihoods and motion model read from files
+    (``library``: a library folder, read for its content hash, or the reference of a registered one).
 
     Raises
     ------
@@ -55,7 +56,7 @@ def resolve_config(
         overrides,
         seed=seed,
         chunk_size=chunk_size,
-        library=None if library is None else library_ref(library),
+        library=library if library is None or isinstance(library, LibraryRef) else library_ref(library),
         likelihoods=None if likelihoods is None else read_likelihoods(likelihoods),
         motion=None if motion is None else load_motion_model(motion),
     )

@@ -68,3 +68,31 @@ def client(settings: Settings) -> Celery:
     app = Celery("posetrellis-client")
     app.conf.update(celery_config(settings))
     return app
+
+
+def queue_consumers(app: Celery, timeout: float = 1.0) -> dict[str, int] | None:
+    """How many workers consume each of :data:`QUEUES` (by a broadcast to the workers, answered within
+    ``timeout`` seconds); None when the broker cannot broadcast (the embedded SQLite broker) or is down."""
+    try:
+        answers = app.control.inspect(timeout=timeout).active_queues()
+    except Exception:  # the broker is down, or its transport has no broadcast
+        return None
+    counts = dict.fromkeys(QUEUES, 0)
+    for queues in (answers or {}).values():
+        for q in queues or ():
+            name = q.get("name") if isinstance(q, dict) else None
+            if name in counts:
+                counts[name] += 1
+    return counts
+
+
+def broker_reachable(app: Celery, timeout: float = 2.0) -> str | None:
+    """None when the broker answers within ``timeout`` seconds, otherwise why not (one line)."""
+    try:
+        with app.connection_for_write() as conn:
+            conn.ensure_connection(max_retries=1, timeout=timeout)
+            if hasattr(conn, "default_channel"):
+                conn.default_channel  # noqa: B018 (opening the channel is the check)
+    except Exception as exc:
+        return f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
+    return None

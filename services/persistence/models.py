@@ -48,12 +48,33 @@ class ApiToken(Base):
     revoked_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
 
 
+class Library(Base):
+    """A registered exemplar library (``posetrellis library register``): jobs name it, workers load ``path``
+    and refuse it when its content hash is no longer ``content_hash``."""
+
+    __tablename__ = "libraries"
+    __table_args__ = (UniqueConstraint("name", name="uq_libraries_name"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(100))
+    preset: Mapped[str | None] = mapped_column(String(40), nullable=True)
+    content_hash: Mapped[str] = mapped_column(String(64))
+    poses: Mapped[int] = mapped_column(Integer)
+    exemplars: Mapped[int] = mapped_column(Integer)
+    path: Mapped[str] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+
+
 class SequenceRecord(Base):
+    """A user's sequence. The stored files are content-addressed and shared between users who upload the
+    same content; the records are not (the content hash is unique per user)."""
+
     __tablename__ = "sequences"
+    __table_args__ = (UniqueConstraint("user_id", "content_hash", name="uq_sequences_user_content"),)
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     name: Mapped[str] = mapped_column(String(200))
-    content_hash: Mapped[str] = mapped_column(String(64), unique=True)
+    content_hash: Mapped[str] = mapped_column(String(64))
     storage_path: Mapped[str] = mapped_column(Text)
     cameras: Mapped[list[Any]] = mapped_column(JSON)
     frame_count: Mapped[int] = mapped_column(Integer)
@@ -62,7 +83,7 @@ class SequenceRecord(Base):
     fps: Mapped[float] = mapped_column(Float)
     has_groundtruth: Mapped[bool] = mapped_column(default=False)
     size_bytes: Mapped[int] = mapped_column(BigInteger, default=0)
-    user_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
+    user_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True, index=True)
     created_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
 
 
@@ -86,12 +107,12 @@ class Job(Base):
     submission_id: Mapped[int | None] = mapped_column(
         ForeignKey("submissions.id", ondelete="SET NULL"), nullable=True, index=True
     )
-    user_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True)
+    user_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"), nullable=True, index=True)
     config_name: Mapped[str] = mapped_column(String(40))
     config: Mapped[dict[str, Any]] = mapped_column(JSON)
     library_hash: Mapped[str | None] = mapped_column(String(64), nullable=True)
     status: Mapped[str] = mapped_column(String(20), default="queued", index=True)
-    """queued, running, done or failed."""
+    """queued, running, done, failed or cancelled (the API says ``succeeded`` for done)."""
     stage: Mapped[str] = mapped_column(String(20), default="detect")
     """detect (per-frame tasks), trajectory (the trajectory worker) or done."""
     frames_total: Mapped[int] = mapped_column(Integer)

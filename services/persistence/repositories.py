@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import func, select, update
+from sqlalchemy import delete, func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
@@ -23,6 +23,7 @@ from services.persistence.models import (
     FrameResult,
     Job,
     JobChunk,
+    Library,
     SequenceRecord,
     Submission,
     User,
@@ -88,9 +89,73 @@ def user_for_token(session: Session, token: str) -> User | None:
     return None if row is None else session.get(User, row.user_id)
 
 
+def list_users(session: Session) -> list[tuple[User, int]]:
+    """Every user with their number of unrevoked tokens, by id."""
+    live = (
+        select(ApiToken.user_id, func.count().label("n"))
+        .where(ApiToken.revoked_at.is_(None))
+        .group_by(ApiToken.user_id)
+        .subquery()
+    )
+    rows = session.execute(
+        select(User, func.coalesce(live.c.n, 0)).outerjoin(live, live.c.user_id == User.id).order_by(User.id)
+    )
+    return [(u, int(n)) for u, n in rows]
+
+
+def revoke_user(session: Session, name: str) -> int:
+    """Revoke every token of the user ``name``; returns how many were live.
+
+    Raises
+    ------
+    LookupError
+        If there is no such user.
+    """
+    user = session.scalar(select(User).where(User.name == name))
+    if user is None:
+        raise LookupError(f"no user {name!r}")
+    res = session.execute(
+        update(ApiToken).where(ApiToken.user_id == user.id, ApiToken.revoked_at.is_(None)).values(revoked_at=utcnow())
+    )
+    return int(getattr(res, "rowcount", 0) or 0)
+
+
+# -- libraries --------------------------------------------------------------------------------------
+def register_library(
+    session: Session, name: str, path: str, content_hash: str, preset: str | None, poses: int, exemplars: int
+) -> Library:
+    """Register a library under ``name`` (again: the same name now points at this file and content).
+
+    Raises
+    ------
+    ValueError
+        If the name is empty or longer than 100 characters.
+    """
+    name = name.strip()
+    if not name or len(name) > 100:
+        raise ValueError("a library name must have 1 to 100 characters")
+    lib = library_named(session, name)
+    if lib is None:
+        lib = Library(name=name)
+        session.add(lib)
+    lib.path, lib.content_hash, lib.preset, lib.poses, lib.exemplars = path, content_hash, preset, poses, exemplars
+    session.flush()
+    return lib
+
+
+def library_named(session: Session, name: str) -> Library | None:
+    return session.scalar(select(Library).where(Library.name == name))
+
+
+def list_libraries(session: Session) -> list[Library]:
+    return list(session.scalars(select(Library).order_by(Library.name)))
+
+
 # -- sequences --------------------------------------------------------------------------------------
 def get_or_create_sequence(session: Session, stored: StoredSequence, user_id: int | None = None) -> SequenceRecord:
-    rec = session.scalar(select(SequenceRecord).where(SequenceRecord.content_hash == stored.content_hash))
+    """The user's record of a stored sequence: each user has their own record of the same content."""
+    owner = SequenceRecord.user_id.is_(None) if user_id is None else SequenceRecord.user_id == user_id
+    rec = session.scalar(select(SequenceRecord).where(SequenceRecord.content_hash == stored.content_hash, owner))
     if rec is not None:
         return rec
     rec = SequenceRecord(
@@ -110,8 +175,37 @@ def get_or_create_sequence(session: Session, stored: StoredSequence, user_id: in
     return rec
 
 
-def list_sequences(session: Session, limit: int = 100) -> list[SequenceRecord]:
-    return list(session.scalars(select(SequenceRecord).order_by(SequenceRecord.id.desc()).limit(limit)))
+def list_sequences(
+    session: Session, limit: int = 100, user_id: int | None = None, before: int | None = None
+) -> list[SequenceRecord]:
+    """Sequences newest first (of one user when ``user_id`` is given; ids below ``before`` when given)."""
+    q = select(SequenceRecord).order_by(SequenceRecord.id.desc()).limit(limit)
+    if user_id is not None:
+        q = q.where(SequenceRecord.user_id == user_id)
+    if before is not None:
+        q = q.where(SequenceRecord.id < before)
+    return list(session.scalars(q))
+
+
+def sequence_in_use(session: Session, sequence_id: int) -> list[int]:
+    """Ids of the unfinished jobs (queued or running) of a sequence."""
+    return list(
+        session.scalars(
+            select(Job.id).where(Job.sequence_id == sequence_id, Job.status.in_(("queued", "running"))).order_by(Job.id)
+        )
+    )
+
+
+def delete_sequence(session: Session, rec: SequenceRecord) -> bool:
+    """Delete a sequence record with its finished jobs; True when no other record shares its stored files
+    (the caller may then remove them, after the transaction commits)."""
+    session.execute(delete(Job).where(Job.sequence_id == rec.id))
+    session.delete(rec)
+    session.flush()
+    others = session.scalar(
+        select(func.count()).select_from(SequenceRecord).where(SequenceRecord.storage_path == rec.storage_path)
+    )
+    return not others
 
 
 # -- jobs -------------------------------------------------------------------------------------------
@@ -158,11 +252,38 @@ def get_job(session: Session, job_id: int) -> Job | None:
     return session.get(Job, job_id)
 
 
-def list_jobs(session: Session, limit: int = 100, submission_id: int | None = None) -> list[Job]:
+def list_jobs(
+    session: Session,
+    limit: int = 100,
+    submission_id: int | None = None,
+    user_id: int | None = None,
+    before: int | None = None,
+) -> list[Job]:
+    """Jobs newest first (of one submission, of one user, with ids below ``before``, where given)."""
     q = select(Job).order_by(Job.id.desc()).limit(limit)
     if submission_id is not None:
         q = q.where(Job.submission_id == submission_id)
+    if user_id is not None:
+        q = q.where(Job.user_id == user_id)
+    if before is not None:
+        q = q.where(Job.id < before)
     return list(session.scalars(q))
+
+
+def cancel_job(session: Session, job_id: int) -> bool:
+    """Cancel a queued or running job: its tasks not yet done find it cancelled and do nothing (the
+    runners skip jobs that are neither queued nor running). True if it was cancelled by this call."""
+    res = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.status.in_(("queued", "running")))
+        .values(status="cancelled", finished_at=utcnow())
+    )
+    if getattr(res, "rowcount", 0) != 1:
+        return False
+    session.execute(
+        update(JobChunk).where(JobChunk.job_id == job_id, JobChunk.status != "done").values(status="cancelled")
+    )
+    return True
 
 
 def chunks_of(session: Session, job_id: int) -> list[JobChunk]:

@@ -14,7 +14,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
-from services.io.sequence import Sequence, open_sequence
+from services.io.files import FormatError
+from services.io.sequence import ArchiveLimits, Sequence, check_frames, extract_archive, load_sequence
 
 
 @dataclass(frozen=True)
@@ -59,13 +60,27 @@ def _describe(seq: Sequence, digest: str, path: Path, name: str, size: int) -> S
     )
 
 
-def store_sequence(source: str | os.PathLike[str], sequences_dir: Path) -> StoredSequence:
+def _relative(message: str, root: Path, name: str) -> str:
+    """A format error's message with the server's folders taken out: paths inside the sequence are
+    given relative to it, the sequence itself by ``name``."""
+    for folder in sorted({str(root), str(root.resolve())}, key=len, reverse=True):
+        message = message.replace(folder + os.sep, "").replace(folder, name)
+    return message
+
+
+def store_sequence(
+    source: str | os.PathLike[str], sequences_dir: Path, limits: ArchiveLimits | None = None
+) -> StoredSequence:
     """Validate a sequence (directory or archive) and keep a content-addressed copy.
+
+    An archive is extracted straight into a temporary folder under ``sequences_dir`` (within
+    ``limits``), every frame is decoded (:func:`~services.io.sequence.check_frames`), and the folder
+    is renamed into place; nothing of a refused sequence stays.
 
     Raises
     ------
     FormatError
-        If the sequence is invalid; nothing is stored then.
+        If the sequence is invalid, naming the file inside it (never a server folder); nothing is stored then.
     """
     src = Path(source)
     name = src.name
@@ -74,14 +89,25 @@ def store_sequence(source: str | os.PathLike[str], sequences_dir: Path) -> Store
             name = name[: -len(suffix)]
     sequences_dir.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".incoming-", dir=sequences_dir))
+    unpacked = tmp / "seq"
     try:
-        # validated once, while copying; the copy has the same files, so its description holds for it
-        with open_sequence(src) as seq:
-            shutil.copytree(seq.root, tmp / "seq")
-            stored = tmp / "seq"
-            digest, size = content_hash(stored)
-            final = sequences_dir / digest
-            described = _describe(seq, digest, final, name, size)
+        try:
+            if src.is_file():
+                unpacked.mkdir()
+                extract_archive(src, unpacked, limits)
+            else:
+                shutil.copytree(src, unpacked)
+            seq = load_sequence(unpacked)
+            try:
+                check_frames(seq)
+            finally:
+                seq.close()
+        except FormatError as exc:
+            raise FormatError(_relative(str(exc), unpacked, src.name)) from None
+        stored = seq.root
+        digest, size = content_hash(stored)
+        final = sequences_dir / digest
+        described = _describe(seq, digest, final, name, size)
         if not final.exists():
             try:
                 os.replace(stored, final)

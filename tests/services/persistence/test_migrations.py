@@ -18,6 +18,7 @@ TABLES = {
     "frame_observations",
     "frame_results",
     "frame_evaluations",
+    "libraries",
 }
 
 

@@ -1,0 +1,99 @@
+"""The API's dependencies in one place: settings, a session in one transaction, the current user, the
+task client (which sends tasks by name; the API never imports the workers)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+from typing import Annotated
+
+from celery import Celery
+from fastapi import Depends, Header, HTTPException, Request, status
+from sqlalchemy.orm import Session
+
+from services.jobs.queue import queue_consumers
+from services.persistence import repositories as repo
+from services.persistence.db import session_factory, transaction
+from services.persistence.models import User
+from services.settings import Settings
+
+
+def get_settings(request: Request) -> Settings:
+    settings: Settings = request.app.state.settings
+    return settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
+def get_session(settings: SettingsDep) -> Iterator[Session]:
+    """A session inside one transaction for the request: committed when the route returns, rolled back
+    when it raises (task messages go out only after the commit)."""
+    session = session_factory(settings.database_url)()
+    try:
+        with session.begin():
+            yield session
+    finally:
+        session.close()
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+
+
+def get_queue(request: Request) -> Celery:
+    queue: Celery = request.app.state.queue
+    return queue
+
+
+QueueDep = Annotated[Celery, Depends(get_queue)]
+
+
+class WorkerCensus:
+    """Workers per queue (:func:`services.jobs.queue.queue_consumers`), asked at most every ``ttl`` seconds:
+    a broadcast waits for answers, which a job status poll must not do each time."""
+
+    def __init__(self, app: Celery, ttl: float = 5.0, timeout: float = 1.0) -> None:
+        self.app, self.ttl, self.timeout = app, ttl, timeout
+        self._at = -float("inf")
+        self._counts: dict[str, int] | None = None
+        self._lock = threading.Lock()
+
+    def counts(self) -> dict[str, int] | None:
+        with self._lock:
+            if time.monotonic() - self._at > self.ttl:
+                self._counts = queue_consumers(self.app, self.timeout)
+                self._at = time.monotonic()
+            return self._counts
+
+
+def get_census(request: Request) -> WorkerCensus:
+    census: WorkerCensus = request.app.state.census
+    return census
+
+
+CensusDep = Annotated[WorkerCensus, Depends(get_census)]
+
+
+def get_current_user(
+    settings: SettingsDep,
+    authorization: Annotated[str | None, Header(description="Bearer <token> (posetrellis users create)")] = None,
+) -> User:
+    """The user of the request's bearer token, looked up in a short transaction of its own, so that an
+    upload streams its body with no connection held (and is refused before a byte of it is read)."""
+    if not authorization or not authorization.lower().startswith("bearer ") or not authorization[7:].strip():
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED,
+            "missing API token: send 'Authorization: Bearer <token>' (create one with 'posetrellis users create NAME')",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+    with transaction(settings.database_url) as s:
+        user = repo.user_for_token(s, authorization[7:].strip())
+    if user is None:
+        raise HTTPException(
+            status.HTTP_401_UNAUTHORIZED, "unknown or revoked API token", headers={"WWW-Authenticate": "Bearer"}
+        )
+    return user
+
+
+CurrentUser = Annotated[User, Depends(get_current_user)]

@@ -1,0 +1,71 @@
+"""``/v1/benchmarks``: many sequences times many configurations as one submission, and its table."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter, HTTPException, status
+from sqlalchemy.orm import Session
+
+from api.deps import CurrentUser, QueueDep, SessionDep, SettingsDep
+from api.models import BenchmarkCreate, BenchmarkOut, BenchmarkRow, Error
+from api.paging import PathId
+from api.routes.jobs import create, job_config, job_out, library_names
+from api.routes.sequences import owned_sequence
+from services.jobs import submit
+from services.persistence import repositories as repo
+from services.persistence.models import Submission, User
+
+router = APIRouter(prefix="/benchmarks", tags=["benchmarks"])
+
+
+def benchmark_out(session: Session, sub: Submission) -> BenchmarkOut:
+    jobs = sorted(repo.list_jobs(session, limit=100_000, submission_id=sub.id), key=lambda j: j.id)
+    names = library_names(session, jobs)
+    outs = [job_out(j, names) for j in jobs]
+    rows = [
+        BenchmarkRow(sequence_id=o.sequence_id, config=o.config, job_id=o.id, status=o.status, summary=o.summary)
+        for o in sorted(outs, key=lambda o: (o.sequence_id, o.config))
+    ]
+    return BenchmarkOut(
+        id=sub.id,
+        name=sub.name,
+        configs=list(sub.configs),
+        done=sum(o.status == "succeeded" for o in outs),
+        total=len(outs),
+        rows=rows,
+        jobs=outs,
+        created_at=sub.created_at,
+    )
+
+
+def owned_benchmark(session: Session, benchmark_id: int, user: User) -> Submission:
+    sub = session.get(Submission, benchmark_id)
+    if sub is None or sub.user_id != user.id:
+        raise HTTPException(404, f"no benchmark {benchmark_id}")
+    return sub
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=BenchmarkOut,
+    responses={404: {"model": Error}, 422: {"model": Error}},
+)
+def create_benchmark(
+    req: BenchmarkCreate, session: SessionDep, user: CurrentUser, settings: SettingsDep, queue: QueueDep
+) -> BenchmarkOut:
+    """Run every configuration on every one of your sequences as one submission (one job each)."""
+    for seq_id in dict.fromkeys(req.sequence_ids):
+        owned_sequence(session, seq_id, user)
+    names = list(dict.fromkeys(req.configs))
+    configs = [job_config(session, settings, c, {}, req.library, req.chunk_size, req.seed) for c in names]
+    sub = submit.create_submission(session, req.name, names, user.id)
+    for seq_id in dict.fromkeys(req.sequence_ids):
+        for name, config in zip(names, configs, strict=True):
+            create(session, queue, user, seq_id, name, config, benchmark_id=sub.id)
+    return benchmark_out(session, sub)
+
+
+@router.get("/{benchmark_id}", response_model=BenchmarkOut, responses={404: {"model": Error}})
+def get_benchmark(benchmark_id: PathId, session: SessionDep, user: CurrentUser) -> BenchmarkOut:
+    """The benchmark's rows (one per sequence and configuration, with each job's summary) and its jobs."""
+    return benchmark_out(session, owned_benchmark(session, benchmark_id, user))

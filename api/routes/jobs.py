@@ -1,0 +1,252 @@
+"""``/v1/jobs``: create (202), list, status, result (JSON, TRC, BVH), cancel; each user sees only their own."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query, status
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from api.deps import CensusDep, CurrentUser, QueueDep, SessionDep, SettingsDep, WorkerCensus
+from api.models import (
+    TRACK_ONLY,
+    Error,
+    JobCreate,
+    JobOut,
+    JobPage,
+    JobStatus,
+    Progress,
+    ResultDocument,
+    StageProgress,
+    Summary,
+    Timings,
+)
+from api.paging import Cursor, Limit, PathId, next_cursor
+from api.routes.sequences import owned_sequence
+from services.jobs import registry, submit
+from services.jobs.configure import resolve_config
+from services.jobs.queue import FRAMES_QUEUE, TRAJECTORY_QUEUE
+from services.jobs.status import JobNotDone, job_result
+from services.persistence import repositories as repo
+from services.persistence.models import Job, Library, User
+from services.pipeline.config import PipelineConfig
+from services.settings import Settings
+
+router = APIRouter(prefix="/jobs", tags=["jobs"])
+
+STATUS: dict[str, JobStatus] = {
+    "queued": "queued",
+    "running": "running",
+    "done": "succeeded",
+    "failed": "failed",
+    "cancelled": "cancelled",
+}
+"""The stored status (``done``) as the API names it (``succeeded``)."""
+
+
+def _waiting(job: Job, census: WorkerCensus | None) -> str | None:
+    if census is None or job.status not in ("queued", "running"):
+        return None
+    queue = FRAMES_QUEUE if job.stage == "detect" else TRAJECTORY_QUEUE
+    counts = census.counts()
+    if counts is None or counts.get(queue, 0) > 0:
+        return None
+    return f"no worker is consuming the queue {queue!r}; start one with 'posetrellis worker --queues {queue}'"
+
+
+def _timings(doc: dict[str, Any] | None) -> Timings:
+    doc = doc or {}
+    return Timings(**{k: doc.get(k) for k in Timings.model_fields})
+
+
+def job_out(job: Job, libraries: dict[str, str], census: WorkerCensus | None = None) -> JobOut:
+    """The API's view of a job; ``libraries`` maps content hashes to registered names."""
+    total = int(job.frames_total)
+    return JobOut(
+        id=job.id,
+        sequence_id=job.sequence_id,
+        benchmark_id=job.submission_id,
+        config=job.config_name,
+        library=None if job.library_hash is None else libraries.get(job.library_hash),
+        library_hash=job.library_hash,
+        status=STATUS.get(job.status, "failed"),
+        stage=job.stage,
+        progress=Progress(
+            detect=StageProgress(done=int(job.frames_detected), total=total),
+            trajectory=StageProgress(done=int(job.frames_tracked), total=total),
+        ),
+        timings=_timings(job.timings),
+        summary=None if job.summary is None else Summary.model_validate(job.summary),
+        error=job.error,
+        waiting=_waiting(job, census),
+        created_at=job.created_at,
+        started_at=job.started_at,
+        finished_at=job.finished_at,
+    )
+
+
+def library_names(session: Session, jobs: list[Job]) -> dict[str, str]:
+    hashes = {j.library_hash for j in jobs if j.library_hash}
+    if not hashes:
+        return {}
+    rows = session.execute(
+        select(Library.content_hash, Library.name).where(Library.content_hash.in_(hashes)).order_by(Library.id)
+    )
+    names: dict[str, str] = {}
+    for digest, name in rows:
+        names.setdefault(digest, name)
+    return names
+
+
+def owned_job(session: Session, job_id: int, user: User) -> Job:
+    """The user's job, or a 404 (also for another user's)."""
+    job = repo.get_job(session, job_id)
+    if job is None or job.user_id != user.id:
+        raise HTTPException(404, f"no job {job_id}; list yours with GET /v1/jobs")
+    return job
+
+
+def job_config(
+    session: Session,
+    settings: Settings,
+    name: str,
+    overrides: dict[str, Any],
+    library: str | None,
+    chunk_size: int | None,
+    seed: int,
+) -> PipelineConfig:
+    """The configuration of a job request: the named (or the server's default) library, except for
+    ``track-only``, which runs without one because it was asked to."""
+    try:
+        if name == TRACK_ONLY:
+            if library is not None:
+                raise HTTPException(422, f"config {TRACK_ONLY!r} runs without a library; leave 'library' out")
+            return resolve_config("single", overrides, seed=seed, chunk_size=chunk_size)
+        try:
+            lib = registry.resolve(session, library, settings.library)
+        except registry.NoLibrary as exc:
+            raise HTTPException(422, str(exc)) from None
+        except (OSError, ValueError):
+            raise HTTPException(
+                503, "the server's default library (POSETRELLIS_LIBRARY) cannot be read; tell the operator"
+            ) from None
+        return resolve_config(name, overrides, seed=seed, chunk_size=chunk_size, library=registry.ref(lib))
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+
+
+def create(
+    session: Session,
+    queue: Any,
+    user: User,
+    sequence_id: int,
+    name: str,
+    config: PipelineConfig,
+    benchmark_id: int | None = None,
+) -> Job:
+    owned_sequence(session, sequence_id, user)
+    job = submit.create_job(session, sequence_id, config, user_id=user.id, submission_id=benchmark_id)
+    if name == TRACK_ONLY:
+        job.config_name = TRACK_ONLY
+    submit.enqueue(session, queue, job.id)
+    return job
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=JobOut,
+    responses={404: {"model": Error}, 422: {"model": Error}},
+)
+def create_job(
+    req: JobCreate, session: SessionDep, user: CurrentUser, settings: SettingsDep, queue: QueueDep
+) -> JobOut:
+    """Queue a job on one of your sequences. Without ``library`` it uses the server's default library;
+    ``config: track-only`` runs without one (people and roots only, ``joints`` null)."""
+    config = job_config(session, settings, req.config, req.overrides, req.library, req.chunk_size, req.seed)
+    job = create(session, queue, user, req.sequence_id, req.config, config)
+    return job_out(job, library_names(session, [job]))
+
+
+@router.get("", response_model=JobPage)
+def list_jobs(
+    session: SessionDep,
+    user: CurrentUser,
+    limit: Limit = 50,
+    cursor: Cursor = None,
+    benchmark_id: Annotated[int | None, Query(ge=1, le=2**31 - 1)] = None,
+) -> JobPage:
+    """Your jobs, newest first (of one benchmark with ``benchmark_id``)."""
+    rows = repo.list_jobs(session, limit=limit + 1, submission_id=benchmark_id, user_id=user.id, before=cursor)
+    names = library_names(session, rows)
+    return JobPage(items=[job_out(j, names) for j in rows[:limit]], next_cursor=next_cursor(rows, limit))
+
+
+@router.get("/{job_id}", response_model=JobOut, responses={404: {"model": Error}})
+def get_job(job_id: PathId, session: SessionDep, user: CurrentUser, census: CensusDep) -> JobOut:
+    """Status (queued, running, succeeded, failed, cancelled), progress per stage in frames, timings,
+    the error if it failed, and why a queued job waits (no worker on its queue)."""
+    job = owned_job(session, job_id, user)
+    return job_out(job, library_names(session, [job]), census)
+
+
+@router.get(
+    "/{job_id}/result",
+    responses={
+        200: {
+            "model": ResultDocument,
+            "description": "the result document (format=json), or TRC / BVH text",
+            "content": {"text/plain": {}},
+        },
+        404: {"model": Error},
+        409: {"model": Error, "description": "the job has not succeeded"},
+        501: {"model": Error, "description": "that export is not available in this version"},
+    },
+    response_class=JSONResponse,
+)
+def get_result(
+    job_id: PathId,
+    session: SessionDep,
+    user: CurrentUser,
+    format: Annotated[Literal["json", "trc", "bvh"], Query(description="json (default), trc or bvh")] = "json",
+) -> Response:
+    """The result of a succeeded job: the versioned result document (docs/formats.md), or its TRC / BVH export."""
+    owned_job(session, job_id, user)
+    try:
+        doc = job_result(session, job_id)
+    except JobNotDone as exc:
+        raise HTTPException(409, f"{exc}; poll GET /v1/jobs/{job_id} until its status is succeeded") from None
+    except LookupError as exc:
+        raise HTTPException(404, str(exc)) from None
+    if format == "json":
+        return JSONResponse(doc, headers={"Content-Disposition": f'attachment; filename="job-{job_id}.json"'})
+    text = _export(format, doc)
+    return PlainTextResponse(text, headers={"Content-Disposition": f'attachment; filename="job-{job_id}.{format}"'})
+
+
+def _export(fmt: str, doc: dict[str, Any]) -> str:
+    import importlib
+
+    try:
+        writer = getattr(importlib.import_module(f"services.io.{fmt}"), f"write_result_{fmt}")
+    except (ImportError, AttributeError):
+        raise HTTPException(501, f"format {fmt} is not available yet; use format=json") from None
+    try:
+        return str(writer(doc))
+    except ValueError as exc:
+        raise HTTPException(422, f"this result cannot be written as {fmt}: {exc}") from None
+
+
+@router.post("/{job_id}/cancel", response_model=JobOut, responses={404: {"model": Error}, 409: {"model": Error}})
+def cancel_job(job_id: PathId, session: SessionDep, user: CurrentUser) -> JobOut:
+    """Cancel a queued or running job: its tasks not yet done do nothing; its results so far are kept."""
+    job = owned_job(session, job_id, user)
+    if not repo.cancel_job(session, job_id):
+        raise HTTPException(
+            409,
+            f"job {job_id} is {STATUS.get(job.status, job.status)}; only queued or running jobs can be cancelled",
+        )
+    session.refresh(job)
+    return job_out(job, library_names(session, [job]))
