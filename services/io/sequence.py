@@ -326,7 +326,8 @@ def _safe_extract(archive: Path, dest: Path, limits: ArchiveLimits | None = None
                             f"{archive.name}: member {info.filename!r} is a symbolic link; only files and folders "
                             "are allowed"
                         )
-                    if mode and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+                    # zip writers often leave the type bits out (permissions only): a plain file then
+                    if stat.S_IFMT(mode) not in (0, stat.S_IFREG, stat.S_IFDIR):
                         raise FormatError(
                             f"{archive.name}: member {info.filename!r} is a device or other special file; only files "
                             "and folders are allowed"
