@@ -103,6 +103,11 @@ def register(sub: Any) -> None:
     c = usub.add_parser("create", help="create a user and print its API token (shown once)")
     c.add_argument("name", metavar="NAME")
     c.set_defaults(handler=_users_create)
+    ls = usub.add_parser("list", help="list users with their number of live tokens")
+    ls.set_defaults(handler=_users_list)
+    rv = usub.add_parser("revoke", help="revoke every API token of a user (their data stays)")
+    rv.add_argument("name", metavar="NAME")
+    rv.set_defaults(handler=_users_revoke)
 
 
 def worker_command(queues: str, concurrency: int | None, beat: bool = False, loglevel: str = "INFO") -> list[str]:
@@ -270,14 +275,18 @@ def _run(args: argparse.Namespace) -> int:
 def _serve(args: argparse.Namespace) -> int:
     import uvicorn
 
-    from services.persistence.schema import upgrade_database
     from services.settings import get_settings
 
     if not 0 < args.port < 65536:
         raise CliError(f"--port must be between 1 and 65535, got {args.port}")
+    from services.jobs.queue import broker_reachable, client
+
     settings = get_settings()
     settings.ensure_home()
-    upgrade_database(settings.database_url)
+    _database(settings)
+    down = broker_reachable(client(settings))
+    if down is not None:
+        raise CliError(f"cannot reach the broker {_safe_url(settings.broker_url)}: {down}")
     uvicorn.run("api.app:create_app", factory=True, host=args.host, port=args.port, log_level="info")
     return 0
 
@@ -285,14 +294,63 @@ def _serve(args: argparse.Namespace) -> int:
 def _users_create(args: argparse.Namespace) -> int:
     from services.persistence import repositories as repo
     from services.persistence.db import transaction
-    from services.persistence.schema import upgrade_database
     from services.settings import get_settings
 
     settings = get_settings()
     settings.ensure_home()
-    upgrade_database(settings.database_url)
+    _database(settings)
     with transaction(settings.database_url) as s:
         user, token = repo.create_user(s, args.name)
         print(token)
     print(f"created user {user.name!r} (id {user.id}); keep the token above, it is shown once", file=sys.stderr)
+    return 0
+
+
+def _database(settings: Any) -> None:
+    """Bring the schema up to date, or stop with one line naming the database that does not answer."""
+    from sqlalchemy.exc import OperationalError
+
+    from services.persistence.schema import upgrade_database
+
+    try:
+        upgrade_database(settings.database_url)
+    except OperationalError as exc:
+        reason = str(exc.orig or exc).strip().splitlines()[0]
+        raise CliError(f"cannot reach the database {_safe_url(settings.database_url)}: {reason}") from None
+
+
+def _safe_url(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def _users_list(args: argparse.Namespace) -> int:
+    from services.persistence import repositories as repo
+    from services.persistence.db import transaction
+    from services.settings import get_settings
+
+    settings = get_settings()
+    settings.ensure_home()
+    _database(settings)
+    with transaction(settings.database_url) as s:
+        for user, live in repo.list_users(s):
+            print(f"{user.id}\t{user.name}\t{live} live token(s)\tcreated {user.created_at:%Y-%m-%d %H:%M}")
+    return 0
+
+
+def _users_revoke(args: argparse.Namespace) -> int:
+    from services.persistence import repositories as repo
+    from services.persistence.db import transaction
+    from services.settings import get_settings
+
+    settings = get_settings()
+    settings.ensure_home()
+    _database(settings)
+    try:
+        with transaction(settings.database_url) as s:
+            n = repo.revoke_user(s, args.name)
+    except LookupError as exc:
+        raise CliError(str(exc)) from None
+    print(f"revoked {n} token(s) of user {args.name!r}")
     return 0

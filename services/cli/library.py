@@ -69,6 +69,17 @@ def register(sub: Any) -> None:
     i.add_argument("--json", action="store_true", help="print the header as JSON")
     i.set_defaults(handler=_info)
 
+    r = lsub.add_parser(
+        "register",
+        help="register a library under a name for jobs to use (the API's POST /v1/jobs {library: NAME})",
+        description="Record a library's path, content hash and counts under NAME in the database; registering "
+        "a name again points it at this library. Workers refuse a job's library when its content hash is no "
+        "longer the one registered, so rebuild under a new path or register again.",
+    )
+    r.add_argument("path", metavar="PATH")
+    r.add_argument("--name", required=True, metavar="NAME")
+    r.set_defaults(handler=_register)
+
 
 def _params(args: argparse.Namespace) -> Any:
     from services.hypotheses.library import LibraryParams, preset
@@ -282,6 +293,21 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
         f"core(s); about {merge_in:,} shard exemplars enter the first merge level, {merge_s / 3600:.1f} h of merge "
         "work at that level (at least: nearest neighbours and k-means grow faster than linearly)"
     )
+    return 0
+
+
+def _register(args: argparse.Namespace) -> int:
+    from services.jobs import registry
+    from services.persistence.db import transaction
+    from services.persistence.schema import upgrade_database
+    from services.settings import get_settings
+
+    settings = get_settings()
+    settings.ensure_home()
+    upgrade_database(settings.database_url)
+    with transaction(settings.database_url) as s:
+        lib = registry.register(s, args.path, args.name)
+        print(f"registered library {lib.name!r}: {lib.content_hash[:16]}, {lib.poses:,} poses, {lib.path}")
     return 0
 
 
