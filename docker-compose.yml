@@ -12,6 +12,10 @@ x-app: &app
     POSETRELLIS_HOME: /data
     POSETRELLIS_DATABASE_URL: postgresql+psycopg://posetrellis:posetrellis@postgres:5432/posetrellis
     POSETRELLIS_BROKER_URL: redis://redis:6379/0
+    # the default exemplar library of jobs that name none (the API registers it as "default"; the workers
+    # preload it): build it once with `docker compose run --rm api posetrellis library build --out
+    # /data/libraries/default.ptlib`
+    POSETRELLIS_LIBRARY: /data/libraries/default.ptlib
   volumes:
     - data:/data
   restart: unless-stopped

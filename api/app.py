@@ -33,7 +33,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="posetrellis", version="1.0.0", description=__doc__)
     app.state.settings = cfg
     app.state.queue = client(cfg)
-    app.state.census = WorkerCensus(app.state.queue)
+    app.state.census = WorkerCensus(app.state.queue, broadcasts=not cfg.embedded_broker)
 
     v1 = APIRouter(prefix="/v1")
     for module in (health, sequences, libraries, jobs, benchmarks):

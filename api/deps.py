@@ -53,13 +53,16 @@ class WorkerCensus:
     """Workers per queue (:func:`services.jobs.queue.queue_consumers`), asked at most every ``ttl`` seconds:
     a broadcast waits for answers, which a job status poll must not do each time."""
 
-    def __init__(self, app: Celery, ttl: float = 5.0, timeout: float = 1.0) -> None:
-        self.app, self.ttl, self.timeout = app, ttl, timeout
+    def __init__(self, app: Celery, ttl: float = 5.0, timeout: float = 1.0, broadcasts: bool = True) -> None:
+        self.app, self.ttl, self.timeout, self.broadcasts = app, ttl, timeout, broadcasts
         self._at = -float("inf")
         self._counts: dict[str, int] | None = None
         self._lock = threading.Lock()
 
     def counts(self) -> dict[str, int] | None:
+        """Workers per queue, or None where the broker cannot say (the embedded broker has no broadcast)."""
+        if not self.broadcasts:
+            return None
         with self._lock:
             if time.monotonic() - self._at > self.ttl:
                 self._counts = queue_consumers(self.app, self.timeout)

@@ -21,6 +21,7 @@ def register(sub: Any) -> None:
 def _extra_benchmarks() -> list[Any]:
     """Benchmarks of the pipeline stages, each a module with ``register_bench(bench_subparsers)``."""
     from services.cli import (
+        bench_api,
         bench_evidence,
         bench_hypotheses,
         bench_motion,
@@ -40,6 +41,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_trellis,
         bench_motion,
         bench_temporal,
+        bench_api,
     ]
 
 

@@ -154,6 +154,8 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
     for k in range(done, len(indices), RESULT_BATCH_FRAMES):
         batch = indices[k : k + RESULT_BATCH_FRAMES]
         with transaction(url) as s:
+            if not repo.job_active(s, job_id):  # cancelled (or failed) meanwhile: stop here
+                return
             observations = repo.observations(s, job_id, batch[0], batch[-1])
         steps = [stage.step(obs) for obs in observations]
         last = k + len(batch) >= len(indices)

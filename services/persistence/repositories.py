@@ -270,6 +270,11 @@ def list_jobs(
     return list(session.scalars(q))
 
 
+def job_active(session: Session, job_id: int) -> bool:
+    """Whether a job is still queued or running (a task of a cancelled job stops at its next step)."""
+    return session.scalar(select(Job.status).where(Job.id == job_id)) in ("queued", "running")
+
+
 def cancel_job(session: Session, job_id: int) -> bool:
     """Cancel a queued or running job: its tasks not yet done find it cancelled and do nothing (the
     runners skip jobs that are neither queued nor running). True if it was cancelled by this call."""
