@@ -202,3 +202,37 @@ def test_lists_are_paged(api, ada, tmp_path):
     rest = api.get(f"/v1/sequences?limit=2&cursor={page['next_cursor']}", headers=ada).json()
     assert [s["id"] for s in rest["items"]] == [ids[0]] and rest["next_cursor"] is None
     assert api.get("/v1/sequences?limit=0", headers=ada).status_code == 422
+
+
+def test_a_database_that_is_down_is_named_by_health_and_every_route_is_503(pg_settings, ada):
+    from fastapi.testclient import TestClient
+
+    from api.app import create_app
+
+    down = pg_settings.model_copy(update={"database_url": "postgresql+psycopg://postgres@127.0.0.1:1/none"})
+    with TestClient(create_app(down), raise_server_exceptions=False) as c:
+        r = c.get("/v1/health")
+        assert r.status_code == 503 and not r.json()["database"]["ok"] and r.json()["database"]["detail"]
+        r = c.get("/v1/jobs", headers=ada)
+        assert r.status_code == 503 and "database is unavailable" in r.json()["detail"]
+
+
+def test_timestamps_are_utc_with_an_offset_on_sqlite_too(tmp_path, scene_zip):
+    from fastapi.testclient import TestClient
+
+    from api.app import create_app
+    from services.persistence.schema import upgrade_database
+    from services.settings import Settings
+    from tests.api.conftest import new_user
+
+    s = Settings(home=tmp_path / "home")
+    s.ensure_home()
+    upgrade_database(s.database_url)
+    auth = new_user(s)
+    with TestClient(create_app(s)) as c:
+        seq = upload(c, auth, scene_zip)
+        job = c.post("/v1/jobs", headers=auth, json={"sequence_id": seq["id"], "config": "track-only"}).json()
+        got = c.get(f"/v1/jobs/{job['id']}", headers=auth).json()
+    for stamp in (seq["created_at"], got["created_at"]):
+        assert stamp.endswith(("Z", "+00:00")), stamp
+    assert got["waiting"] is None  # the embedded broker cannot say whether a worker listens
