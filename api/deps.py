@@ -60,14 +60,30 @@ class WorkerCensus:
         self._lock = threading.Lock()
 
     def counts(self) -> dict[str, int] | None:
-        """Workers per queue, or None where the broker cannot say (the embedded broker has no broadcast)."""
+        """Workers per queue, or None where the broker cannot say (the embedded broker has no broadcast).
+
+        The first call asks and waits; later ones answer from the last census and, when it is older than
+        ``ttl``, start a new one in the background (a broadcast waits ``timeout`` for answers, which no
+        request should)."""
         if not self.broadcasts:
             return None
-        with self._lock:
-            if time.monotonic() - self._at > self.ttl:
-                self._counts = queue_consumers(self.app, self.timeout)
-                self._at = time.monotonic()
-            return self._counts
+        if self._at == -float("inf"):
+            with self._lock:
+                if self._at == -float("inf"):
+                    self._refresh()
+        elif time.monotonic() - self._at > self.ttl and self._lock.acquire(blocking=False):
+            threading.Thread(target=self._refresh_and_release, daemon=True).start()
+        return self._counts
+
+    def _refresh(self) -> None:
+        self._counts = queue_consumers(self.app, self.timeout)
+        self._at = time.monotonic()
+
+    def _refresh_and_release(self) -> None:
+        try:
+            self._refresh()
+        finally:
+            self._lock.release()
 
 
 def get_census(request: Request) -> WorkerCensus:
@@ -78,20 +94,21 @@ def get_census(request: Request) -> WorkerCensus:
 CensusDep = Annotated[WorkerCensus, Depends(get_census)]
 
 
-def get_current_user(
-    settings: SettingsDep,
-    authorization: Annotated[str | None, Header(description="Bearer <token> (posetrellis users create)")] = None,
-) -> User:
-    """The user of the request's bearer token, looked up in a short transaction of its own, so that an
-    upload streams its body with no connection held (and is refused before a byte of it is read)."""
+Authorization = Annotated[str | None, Header(description="Bearer <token> (posetrellis users create)")]
+
+
+def _token(authorization: str | None) -> str:
     if not authorization or not authorization.lower().startswith("bearer ") or not authorization[7:].strip():
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             "missing API token: send 'Authorization: Bearer <token>' (create one with 'posetrellis users create NAME')",
             headers={"WWW-Authenticate": "Bearer"},
         )
-    with transaction(settings.database_url) as s:
-        user = repo.user_for_token(s, authorization[7:].strip())
+    return authorization[7:].strip()
+
+
+def _user(session: Session, token: str) -> User:
+    user = repo.user_for_token(session, token)
     if user is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED, "unknown or revoked API token", headers={"WWW-Authenticate": "Bearer"}
@@ -99,4 +116,20 @@ def get_current_user(
     return user
 
 
+def get_current_user(session: SessionDep, authorization: Authorization = None) -> User:
+    """The user of the request's bearer token, in the request's own transaction."""
+    return _user(session, _token(authorization))
+
+
 CurrentUser = Annotated[User, Depends(get_current_user)]
+
+
+def get_uploading_user(settings: SettingsDep, authorization: Authorization = None) -> User:
+    """The user of the request's bearer token, looked up in a short transaction of its own, so that an
+    upload streams its body with no connection held (and is refused before a byte of it is read)."""
+    token = _token(authorization)
+    with transaction(settings.database_url) as s:
+        return _user(s, token)
+
+
+UploadingUser = Annotated[User, Depends(get_uploading_user)]

@@ -11,7 +11,7 @@ from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
 
-from api.deps import CurrentUser, SessionDep, SettingsDep
+from api.deps import CurrentUser, SessionDep, SettingsDep, UploadingUser
 from api.models import Error, SequenceOut, SequencePage
 from api.paging import Cursor, Limit, PathId, next_cursor
 from api.upload import receive_archive
@@ -68,7 +68,7 @@ def owned_sequence(session: object, sequence_id: int, user: User) -> SequenceRec
     openapi_extra={"requestBody": UPLOAD_BODY},
     responses={413: {"model": Error}, 422: {"model": Error}, 401: {"model": Error}},
 )
-async def upload_sequence(request: Request, user: CurrentUser, settings: SettingsDep) -> SequenceOut:
+async def upload_sequence(request: Request, user: UploadingUser, settings: SettingsDep) -> SequenceOut:
     """Upload a sequence (``.zip`` or ``.tar.gz``, multipart field ``file``). The body is streamed to storage
     after the token is checked, and the sequence is validated (every frame decoded) before it is accepted;
     a refused upload leaves nothing behind. Uploading content you uploaded before returns that sequence."""

@@ -475,9 +475,10 @@ def _decode_image(path: Path) -> NDArray[np.uint8]:
     grey rows and only a warning, which silently moves the person's silhouette)."""
     data = path.read_bytes()
     ext = path.suffix.lower()
-    if ext == ".png" and not data.rstrip(b"\0").endswith(_PNG_END):
+    png, jpeg = data.startswith(b"\x89PNG\r\n\x1a\n"), data.startswith(b"\xff\xd8")
+    if ext == ".png" and png and not data.rstrip(b"\0").endswith(_PNG_END):
         raise FormatError(f"{path}: truncated PNG (no IEND chunk at its end)")
-    if ext in (".jpg", ".jpeg") and b"\xff\xd9" not in data[-64:]:
+    if ext in (".jpg", ".jpeg") and jpeg and b"\xff\xd9" not in data[-64:]:
         raise FormatError(f"{path}: truncated JPEG (no end-of-image marker at its end)")
     img = cv2.imdecode(np.frombuffer(data, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:

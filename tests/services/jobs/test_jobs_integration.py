@@ -15,9 +15,14 @@ import time
 
 import pytest
 
+from services.io.files import FormatError
 from services.io.sequence import open_sequence
+from services.jobs import submit
 from services.jobs.configure import library_ref
 from services.jobs.status import JobNotDone
+from services.persistence.db import transaction
+from services.persistence.schema import upgrade_database
+from services.persistence.storage import store_sequence
 from services.pipeline.config import job_config
 from services.pipeline.run import run_direct
 from tests.helpers.scenes import write_scene
@@ -132,9 +137,16 @@ def test_a_database_restart_delays_but_does_not_break_a_job(redis_pg, scene, dir
 
 
 def test_a_frame_that_fails_for_good_fails_the_job_with_the_reason(redis_pg, tmp_path):
-    seq = write_scene(tmp_path / "broken", n_frames=6, corrupt_frame=4)
+    with pytest.raises(FormatError, match=r"000004\.png: not a readable image"):  # refused when stored
+        store_sequence(write_scene(tmp_path / "broken", n_frames=6, corrupt_frame=4), redis_pg.settings.sequences_dir)
+    # a stored frame that became unreadable later (damaged storage) fails the job, naming the frame
+    stored = store_sequence(write_scene(tmp_path / "fine", n_frames=6), redis_pg.settings.sequences_dir)
+    (stored.path / "frames" / "cam0" / "000004.png").write_bytes(b"this is not a png")
     redis_pg.start_worker()
-    job_id = redis_pg.submit(seq, cheap_config(chunk_size=3))
+    upgrade_database(redis_pg.settings.database_url)
+    with transaction(redis_pg.settings.database_url) as s:
+        job_id = submit.create_job(s, submit.record_sequence(s, stored).id, cheap_config(chunk_size=3)).id
+        submit.enqueue(s, redis_pg.app, job_id)
     status = redis_pg.wait(job_id, timeout=120)
     assert status["status"] == "failed"
     assert status["error"].startswith("chunk ") and "000004.png" in status["error"], status["error"]
