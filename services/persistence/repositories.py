@@ -83,10 +83,12 @@ def create_user(session: Session, name: str) -> tuple[User, str]:
 
 def user_for_token(session: Session, token: str) -> User | None:
     """The user owning an unrevoked token, or None."""
-    row = session.scalar(
-        select(ApiToken).where(ApiToken.token_hash == hash_token(token), ApiToken.revoked_at.is_(None))
+    # one query (each API request asks this first)
+    return session.scalar(
+        select(User)
+        .join(ApiToken, ApiToken.user_id == User.id)
+        .where(ApiToken.token_hash == hash_token(token), ApiToken.revoked_at.is_(None))
     )
-    return None if row is None else session.get(User, row.user_id)
 
 
 def list_users(session: Session) -> list[tuple[User, int]]:

@@ -41,3 +41,15 @@ def test_no_request_gets_a_server_error(app, auth):
 
         check()
     assert 401 not in statuses and any(200 <= s < 300 for s in statuses), sorted(set(statuses))
+
+
+def test_every_answer_is_a_typed_model_in_the_schema(app):
+    doc = app.openapi()
+    assert all(path.startswith("/v1/") for path in doc["paths"])
+    for path, ops in doc["paths"].items():
+        for method, op in ops.items():
+            for code, response in op["responses"].items():
+                if code == "204":
+                    continue
+                schema = response["content"]["application/json"]["schema"]
+                assert "$ref" in schema, (method, path, code, schema)
