@@ -61,8 +61,9 @@ def _timings(doc: dict[str, Any] | None) -> Timings:
     return Timings(**{k: doc.get(k) for k in Timings.model_fields})
 
 
-def job_out(job: Job, libraries: dict[str, str], census: WorkerCensus | None = None) -> JobOut:
-    """The API's view of a job; ``libraries`` maps content hashes to registered names."""
+def job_out(job: Job, libraries: dict[str, str], census: WorkerCensus | None = None, running_frames: int = 0) -> JobOut:
+    """The API's view of a job; ``libraries`` maps content hashes to registered names, ``running_frames``
+    counts the frames done by its chunks still running (:func:`repositories.frames_in_progress`)."""
     total = int(job.frames_total)
     return JobOut(
         id=job.id,
@@ -74,7 +75,7 @@ def job_out(job: Job, libraries: dict[str, str], census: WorkerCensus | None = N
         status=STATUS.get(job.status, "failed"),
         stage=job.stage,
         progress=Progress(
-            detect=StageProgress(done=int(job.frames_detected), total=total),
+            detect=StageProgress(done=min(total, int(job.frames_detected) + running_frames), total=total),
             trajectory=StageProgress(done=int(job.frames_tracked), total=total),
         ),
         timings=_timings(job.timings),
@@ -189,7 +190,8 @@ def get_job(job_id: PathId, session: SessionDep, user: CurrentUser, census: Cens
     """Status (queued, running, succeeded, failed, cancelled), progress per stage in frames, timings,
     the error if it failed, and why a queued job waits (no worker on its queue)."""
     job = owned_job(session, job_id, user)
-    return job_out(job, library_names(session, [job]), census)
+    running = repo.frames_in_progress(session, job_id) if job.status == "running" and job.stage == "detect" else 0
+    return job_out(job, library_names(session, [job]), census, running)
 
 
 @router.get(

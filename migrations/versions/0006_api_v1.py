@@ -7,7 +7,8 @@ Create Date: 2026-12-16 23:50:00
 A sequence record belonged to whoever uploaded its content first, and a second user uploading the
 same content got that record back: the content hash is now unique per user, not overall (the
 stored files stay content-addressed and shared). Jobs and sequences get an index on their owner,
-which every API query filters by. The ``libraries`` table holds the exemplar libraries a job can
+which every API query filters by. A chunk counts the frames it has done while it runs
+(``job_chunks.frames_done``), so that progress moves per frame. The ``libraries`` table holds the exemplar libraries a job can
 name (``posetrellis library register``).
 """
 
@@ -51,9 +52,13 @@ def upgrade() -> None:
         batch.create_index("ix_sequences_user_id", ["user_id"], unique=False)
     with op.batch_alter_table("jobs") as batch:
         batch.create_index("ix_jobs_user_id", ["user_id"], unique=False)
+    with op.batch_alter_table("job_chunks") as batch:
+        batch.add_column(sa.Column("frames_done", sa.Integer(), nullable=False, server_default="0"))
 
 
 def downgrade() -> None:
+    with op.batch_alter_table("job_chunks") as batch:
+        batch.drop_column("frames_done")
     with op.batch_alter_table("jobs") as batch:
         batch.drop_index("ix_jobs_user_id")
     with op.batch_alter_table("sequences", naming_convention=_NAMES) as batch:

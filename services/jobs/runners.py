@@ -32,6 +32,10 @@ RESULT_BATCH_FRAMES = 5
 """The trajectory worker commits results (and progress) every this many frames."""
 
 
+PROGRESS_SECONDS = 1.0
+"""A per-frame task records the frames of its chunk done so far at most this often."""
+
+
 class JobFailed(Exception):
     """A permanent failure of a job (bad data, a bug): the job is marked failed with this reason."""
 
@@ -97,10 +101,20 @@ def run_detect(settings: Settings, job_id: int, chunk: int) -> bool:
     seq = _open(path)
     indices = [i for i in seq.indices if first <= i <= last]
     start = time.perf_counter()
+    reported = [start]
+
+    def progress(done: int) -> None:
+        # a short transaction of its own, at most every PROGRESS_SECONDS: progress moves per frame
+        now = time.perf_counter()
+        if done < len(indices) and now - reported[0] >= PROGRESS_SECONDS:
+            reported[0] = now
+            with transaction(url) as s:
+                repo.chunk_progress(s, job_id, chunk, done)
+
     try:
         library = None if config.library is None else _library(config)
         observations = detect_chunk(
-            seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library
+            seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library, progress
         )
     except (ValueError, OSError) as exc:
         raise JobFailed(f"frames {first}-{last}: {exc}") from exc

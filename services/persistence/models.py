@@ -149,6 +149,8 @@ class JobChunk(Base):
     status: Mapped[str] = mapped_column(String(20), default="pending")
     """pending, queued, done or failed."""
     attempts: Mapped[int] = mapped_column(Integer, default=0)
+    frames_done: Mapped[int] = mapped_column(Integer, default=0)
+    """Frames of the chunk done so far by the task running it (the job's progress between chunks)."""
     enqueued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)

@@ -323,6 +323,23 @@ def start_chunk(session: Session, job_id: int, chunk: int, worker: str) -> JobCh
     return row
 
 
+def chunk_progress(session: Session, job_id: int, chunk: int, frames_done: int) -> None:
+    """Record how many frames of a running chunk are done (never for a chunk that is done already)."""
+    session.execute(
+        update(JobChunk)
+        .where(JobChunk.job_id == job_id, JobChunk.chunk == chunk, JobChunk.status != "done")
+        .values(frames_done=frames_done)
+    )
+
+
+def frames_in_progress(session: Session, job_id: int) -> int:
+    """Frames done by a job's chunks that are still running (beyond ``Job.frames_detected``)."""
+    n = session.scalar(
+        select(func.sum(JobChunk.frames_done)).where(JobChunk.job_id == job_id, JobChunk.status != "done")
+    )
+    return int(n or 0)
+
+
 def finish_chunk(session: Session, job_id: int, chunk: int, seconds: float) -> bool:
     """Mark a chunk done and count its frames; True exactly once: for the call that completed the last chunk."""
     res = session.execute(

@@ -138,11 +138,13 @@ def detect_chunk(
     config: PipelineConfig,
     backgrounds: Mapping[str, Sequence[NDArray[np.uint8]]] | None = None,
     library: Library | None = None,
+    progress: Callable[[int], None] | None = None,
 ) -> list[FrameObservation]:
     """Stage 1 for one chunk of frame indices (one of :func:`services.pipeline.config.job_chunks`).
 
     Each frame is pre-processed (the background model warmed up from the frames before the chunk),
-    then its people go through :func:`detect_frame`.
+    then its people go through :func:`detect_frame`; ``progress`` is called with the number of frames
+    done after each one.
 
     Returns
     -------
@@ -167,6 +169,8 @@ def detect_chunk(
     for index in frames:
         fp = pre.process(index)
         out.append((fp, detect_frame(fp, rig, config, library)))
+        if progress is not None:
+            progress(len(out))
     per_frame = (time.perf_counter() - start) / len(frames)
     return [
         FrameObservation(

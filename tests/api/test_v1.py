@@ -236,3 +236,15 @@ def test_timestamps_are_utc_with_an_offset_on_sqlite_too(tmp_path, scene_zip):
     for stamp in (seq["created_at"], got["created_at"]):
         assert stamp.endswith(("Z", "+00:00")), stamp
     assert got["waiting"] is None  # the embedded broker cannot say whether a worker listens
+
+
+def test_progress_moves_per_frame_while_a_chunk_runs(api, ada, scene_zip, pg_settings):
+    from services.persistence import repositories as repo
+
+    seq = upload(api, ada, scene_zip)
+    job = api.post("/v1/jobs", headers=ada, json={"sequence_id": seq["id"], "config": "track-only"}).json()
+    with transaction(pg_settings.database_url) as s:
+        assert repo.start_chunk(s, job["id"], 0, "test:1") is not None
+        repo.chunk_progress(s, job["id"], 0, 2)
+    got = api.get(f"/v1/jobs/{job['id']}", headers=ada).json()
+    assert got["status"] == "running" and got["progress"]["detect"] == {"done": 2, "total": 3}
