@@ -6,7 +6,7 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Iterator
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 from celery import Celery
 from fastapi import Depends, Header, HTTPException, Request, status
@@ -15,7 +15,7 @@ from sqlalchemy.orm import Session
 from services.jobs.queue import queue_consumers
 from services.persistence import repositories as repo
 from services.persistence.db import session_factory, transaction
-from services.persistence.models import User
+from services.persistence.models import Job, SequenceRecord, Submission, User
 from services.settings import Settings
 
 
@@ -92,6 +92,18 @@ def get_census(request: Request) -> WorkerCensus:
 
 
 CensusDep = Annotated[WorkerCensus, Depends(get_census)]
+
+
+Owned = TypeVar("Owned", SequenceRecord, Job, Submission)
+
+
+def owned(session: Session, model: type[Owned], row_id: int, user: User, detail: str) -> Owned:
+    """The user's row of ``model`` with this id, or a 404 with ``detail``: another user's id answers
+    exactly as an id that does not exist."""
+    row = session.get(model, row_id)
+    if row is None or row.user_id != user.id:
+        raise HTTPException(404, detail)
+    return row
 
 
 Authorization = Annotated[str | None, Header(description="Bearer <token> (posetrellis users create)")]

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, status
 from sqlalchemy.orm import Session
 
-from api.deps import CurrentUser, QueueDep, SessionDep, SettingsDep
+from api.deps import CurrentUser, QueueDep, SessionDep, SettingsDep, owned
 from api.models import BenchmarkCreate, BenchmarkOut, BenchmarkRow, Error
 from api.paging import PathId
 from api.routes.jobs import create, job_config, job_out, library_names
@@ -38,10 +38,7 @@ def benchmark_out(session: Session, sub: Submission) -> BenchmarkOut:
 
 
 def owned_benchmark(session: Session, benchmark_id: int, user: User) -> Submission:
-    sub = session.get(Submission, benchmark_id)
-    if sub is None or sub.user_id != user.id:
-        raise HTTPException(404, f"no benchmark {benchmark_id}")
-    return sub
+    return owned(session, Submission, benchmark_id, user, f"no benchmark {benchmark_id}")
 
 
 @router.post(

@@ -9,7 +9,7 @@ from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from api.deps import CensusDep, CurrentUser, QueueDep, SessionDep, SettingsDep, WorkerCensus
+from api.deps import CensusDep, CurrentUser, QueueDep, SessionDep, SettingsDep, WorkerCensus, owned
 from api.models import (
     TRACK_ONLY,
     Error,
@@ -103,10 +103,7 @@ def library_names(session: Session, jobs: list[Job]) -> dict[str, str]:
 
 def owned_job(session: Session, job_id: int, user: User) -> Job:
     """The user's job, or a 404 (also for another user's)."""
-    job = repo.get_job(session, job_id)
-    if job is None or job.user_id != user.id:
-        raise HTTPException(404, f"no job {job_id}; list yours with GET /v1/jobs")
-    return job
+    return owned(session, Job, job_id, user, f"no job {job_id}; list yours with GET /v1/jobs")
 
 
 def job_config(

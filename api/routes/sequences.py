@@ -10,8 +10,9 @@ from pathlib import Path
 from fastapi import APIRouter, HTTPException, Request, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import Response
+from sqlalchemy.orm import Session
 
-from api.deps import CurrentUser, SessionDep, SettingsDep, UploadingUser
+from api.deps import CurrentUser, SessionDep, SettingsDep, UploadingUser, owned
 from api.models import Error, SequenceOut, SequencePage
 from api.paging import Cursor, Limit, PathId, next_cursor
 from api.upload import receive_archive
@@ -53,12 +54,11 @@ def sequence_out(rec: SequenceRecord) -> SequenceOut:
     )
 
 
-def owned_sequence(session: object, sequence_id: int, user: User) -> SequenceRecord:
-    """The user's sequence, or a 404 (also for another user's: ids of others are not disclosed)."""
-    rec = session.get(SequenceRecord, sequence_id)  # type: ignore[attr-defined]
-    if rec is None or rec.user_id != user.id:
-        raise HTTPException(404, f"no sequence {sequence_id}; list yours with GET /v1/sequences")
-    return rec
+def owned_sequence(session: Session, sequence_id: int, user: User) -> SequenceRecord:
+    """The user's sequence, or a 404 (also for another user's)."""
+    return owned(
+        session, SequenceRecord, sequence_id, user, f"no sequence {sequence_id}; list yours with GET /v1/sequences"
+    )
 
 
 @router.post(
