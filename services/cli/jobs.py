@@ -31,8 +31,9 @@ def register(sub: Any) -> None:
         required=True,
         choices=["single", "s-det", "s-det-pred", "st-det-pred", "papf"],
         help="single: the best verified detection per frame; s-det: the List Viterbi's best trajectory over the "
-        "detections; s-det-pred: with predictions fed back (both need --library); st-det-pred (texture) and papf "
-        "(the particle-filter baseline) are refused until their stages exist",
+        "detections; s-det-pred: with predictions fed back (both need --library); papf: the partitioned annealed "
+        "particle filter baseline (no library; needs the sequence's groundtruth_angles.json for its first frame); "
+        "st-det-pred (texture) is refused until its stage exists",
     )
     r.add_argument(
         "--motion",
@@ -211,6 +212,10 @@ def _run(args: argparse.Namespace) -> int:
     settings.ensure_home()
     upgrade_database(settings.database_url)
     stored = store_sequence(args.sequence, settings.sequences_dir)
+    if config.particle_filter and not (Path(stored.path) / "groundtruth_angles.json").is_file():
+        from services.pipeline.papf import NO_TRUE_POSES
+
+        raise CliError(f"{args.sequence}: {NO_TRUE_POSES}")
     app = client(settings)
     proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     started = time.perf_counter()

@@ -17,12 +17,13 @@ from pathlib import Path
 from sqlalchemy.orm import Session
 
 from services.hypotheses import Library, load_library
-from services.io.sequence import Sequence, load_sequence
+from services.io.sequence import Sequence, load_sequence, read_true_poses
 from services.persistence import repositories as repo
 from services.persistence.db import transaction
 from services.persistence.models import Job, SequenceRecord, utcnow
 from services.pipeline.config import PipelineConfig
 from services.pipeline.frames import sequence_backgrounds
+from services.pipeline.papf import papf_counts
 from services.pipeline.result import summary_of
 from services.pipeline.stages import detect_chunk
 from services.pipeline.temporal import TemporalStage, prediction_counts, stage_two
@@ -147,7 +148,10 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
         raise JobFailed(f"stage 1 left frames without observations: {missing[:10]}")
     gt = seq.groundtruth
     try:
-        stage = stage_two(config, seq.rig, gt.people if gt is not None else None, state)
+        true = read_true_poses(seq.root) if config.particle_filter else None
+        stage = stage_two(
+            config, seq.rig, gt.people if gt is not None else None, state, true.people if true is not None else None
+        )
     except ValueError as exc:
         raise JobFailed(str(exc)) from exc
     start = time.perf_counter()
@@ -194,6 +198,7 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
                 "trajectory_seconds": trajectory_seconds,
                 "wall_seconds": wall,
                 "predictions": prediction_counts(stage),
+                "papf": papf_counts(stage),
             },
         )
 

@@ -15,7 +15,8 @@ from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
 from services.io.records import decode_observation, decode_state, encode_observation, encode_state
-from services.io.temporal import decode_temporal_state, encode_temporal_state
+from services.io.papf import decode_stage_blob, encode_papf_state
+from services.io.temporal import encode_temporal_state
 from services.persistence.models import (
     ApiToken,
     FrameEvaluationRow,
@@ -29,6 +30,7 @@ from services.persistence.models import (
     utcnow,
 )
 from services.persistence.storage import StoredSequence
+from services.pipeline.papf import PapfState
 from services.pipeline.records import (
     FrameEvaluation,
     FrameObservation,
@@ -435,10 +437,14 @@ def evaluations(session: Session, job_id: int) -> list[FrameEvaluation] | None:
     return [FrameEvaluation(r.frame_index, r.truth, r.answered, r.false_answers) for r in rows]
 
 
-def save_trajectory(session: Session, job_id: int, state: TrajectoryState | TemporalState, frames_tracked: int) -> None:
+def save_trajectory(
+    session: Session, job_id: int, state: TrajectoryState | TemporalState | PapfState, frames_tracked: int
+) -> None:
     """Checkpoint the trajectory stage after ``frames_tracked`` frames (with the progress and the heartbeat)."""
     if isinstance(state, TemporalState):
         values: dict[str, Any] = {"trajectory_state": None, "trajectory_blob": encode_temporal_state(state)}
+    elif isinstance(state, PapfState):
+        values = {"trajectory_state": None, "trajectory_blob": encode_papf_state(state)}
     else:
         values = {"trajectory_state": encode_state(state), "trajectory_blob": None}
     session.execute(
@@ -448,11 +454,11 @@ def save_trajectory(session: Session, job_id: int, state: TrajectoryState | Temp
     )
 
 
-def trajectory_checkpoint(job: Job) -> tuple[TrajectoryState | TemporalState | None, int]:
+def trajectory_checkpoint(job: Job) -> tuple[TrajectoryState | TemporalState | PapfState | None, int]:
     """Where a job's trajectory stage stands: its state (None before the first frame) and the frames behind it."""
     done = int(job.frames_tracked if job.checkpoint_frames is None else job.checkpoint_frames)
     if job.trajectory_blob is not None:
-        return decode_temporal_state(job.trajectory_blob), done
+        return decode_stage_blob(job.trajectory_blob), done
     if job.trajectory_state is None:
         return None, 0
     return decode_state(job.trajectory_state), done

@@ -12,7 +12,8 @@ The configurations of the paper's Table 1 are named here:
 ``st-det-pred``
     detections plus predictions, shape and texture;
 ``papf``
-    the partitioned annealed particle filter baseline.
+    the partitioned annealed particle filter baseline (:mod:`services.baselines.papf`): stage 1 is the
+    pre-processing and the evidence only (no library), stage 2 the filter per person.
 
 Which stages a configuration runs today is :data:`AVAILABLE_STAGES`; a configuration whose
 stages do not exist yet is refused with a message that says so.
@@ -24,6 +25,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from services.baselines.papf import PapfConfig
 from services.hypotheses.config import HypothesisConfig
 from services.io.likelihoods import read_likelihoods
 from services.io.motion_model import load_motion_model
@@ -40,7 +42,7 @@ CONFIG_NAMES: tuple[str, ...] = ("single", "s-det", "s-det-pred", "st-det-pred",
 TEMPORAL_NAMES: tuple[str, ...] = ("s-det", "s-det-pred", "st-det-pred")
 """The configurations whose stage 2 is the List Viterbi (they need a library and the motion model)."""
 
-AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "verify", "track", "temporal", "predictions")
+AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "verify", "track", "temporal", "predictions", "papf")
 """Pipeline stages implemented so far, in order; later stages (temporal, texture) plug in
 between without changing the task graph. ``hypotheses`` and ``verify`` run when a library is configured."""
 
@@ -120,6 +122,8 @@ class PipelineConfig:
     """The List Viterbi and the predictions (used by the temporal configurations)."""
     motion: MotionModel = field(default_factory=load_motion_model)
     """The motion model (``posetrellis fit motion``, Eq. 10); default the packaged fit, stored in full."""
+    papf: PapfConfig = field(default_factory=PapfConfig)
+    """The particle filter baseline (used by ``papf``)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -170,6 +174,11 @@ class PipelineConfig:
         """Whether predictions are fed back into verification (the ``-pred`` configurations)."""
         return "predictions" in _NEEDS[self.name] and self.temporal.predictions > 0
 
+    @property
+    def particle_filter(self) -> bool:
+        """Whether stage 2 is the particle filter baseline (``papf``; stage 1 then keeps the evidence without a library)."""
+        return "papf" in _NEEDS[self.name]
+
     def check_available(self) -> None:
         """Raise ``ValueError`` if this configuration needs stages that do not exist yet, or a library it lacks."""
         missing = [s for s in _NEEDS[self.name] if s not in AVAILABLE_STAGES]
@@ -183,6 +192,10 @@ class PipelineConfig:
             raise ValueError(
                 f"configuration {self.name!r} chooses among verified hypotheses over time and needs an exemplar "
                 "library (--library; build one with `posetrellis library build`)"
+            )
+        if self.particle_filter and self.library is not None:
+            raise ValueError(
+                f"configuration {self.name!r} samples its poses itself and uses no exemplar library; leave out --library"
             )
 
     def to_dict(self) -> dict[str, Any]:
@@ -219,7 +232,7 @@ class PipelineConfig:
         )
 
 
-OVERRIDABLE: tuple[str, ...] = ("preprocess", "track", "hypotheses", "keep_candidates", "verify", "temporal")
+OVERRIDABLE: tuple[str, ...] = ("preprocess", "track", "hypotheses", "keep_candidates", "verify", "temporal", "papf")
 """Top-level keys of a configuration that :func:`job_config` overrides may set (nested objects merge)."""
 
 
@@ -276,7 +289,7 @@ def job_config(
         raise ConfigError(
             f"unknown configuration parameter(s): {', '.join(unknown)}; overrides may set {', '.join(OVERRIDABLE)}"
         )
-    for key in ("preprocess", "track", "hypotheses", "verify", "temporal"):
+    for key in ("preprocess", "track", "hypotheses", "verify", "temporal", "papf"):
         if key in over and not isinstance(over[key], Mapping):
             raise ConfigError(f"{key} must be an object of parameters, got {over[key]!r}")
     if chunk_size is not None:

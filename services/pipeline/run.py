@@ -6,9 +6,10 @@ from collections.abc import Callable
 from typing import Any
 
 from services.hypotheses import Library
-from services.io.sequence import Sequence
+from services.io.sequence import Sequence, read_true_poses
 from services.pipeline.config import PipelineConfig, job_chunks
 from services.pipeline.frames import sequence_backgrounds
+from services.pipeline.papf import NO_TRUE_POSES
 from services.pipeline.records import FrameObservation
 from services.pipeline.result import build_result
 from services.pipeline.stages import detect_chunk
@@ -26,6 +27,9 @@ def run_direct(
     ``library`` is the loaded library that ``config.library`` names (None without one).
     """
     config.check_available()
+    true = read_true_poses(seq.root) if config.particle_filter else None
+    if config.particle_filter and true is None:
+        raise ValueError(NO_TRUE_POSES)
     backgrounds = sequence_backgrounds(seq)
     observations: list[FrameObservation] = []
     for chunk in job_chunks(seq.indices, config):
@@ -33,7 +37,9 @@ def run_direct(
         if progress is not None:
             progress(len(chunk))
     gt = seq.groundtruth
-    stage = stage_two(config, seq.rig, gt.people if gt is not None else None)
+    stage = stage_two(
+        config, seq.rig, gt.people if gt is not None else None, true_poses=true.people if true is not None else None
+    )
     steps = [stage.step(obs) for obs in sorted(observations, key=lambda o: o.index)]
     smoothed = [a for st in steps for a in st.smoothed] + list(stage.finish())
     frames = [st.frame for st in steps]

@@ -95,11 +95,21 @@ def detect_frame(
     ``config.verify.max_hypotheses`` are verified against the evidence :func:`gather_evidence`
     keeps, and the best ``config.keep_candidates`` candidates and ``config.verify.keep`` verified
     hypotheses go into the record with the evidence. Without one, the records hold the detections
-    only.
+    only, and their evidence when stage 2 is the particle filter (``papf``), which verifies its own
+    poses against it.
     """
     if library is None:
         return tuple(
-            _person_record(fp, p.id, rig, config, Candidates.empty(), Hypotheses.empty(), None) for p in fp.people
+            _person_record(
+                fp,
+                p.id,
+                rig,
+                config,
+                Candidates.empty(),
+                Hypotheses.empty(),
+                gather_evidence(fp, p.id, rig, config.verify) if config.particle_filter else None,
+            )
+            for p in fp.people
         )
     cands = generate_candidates(fp, rig, library, config.hypotheses)
     measurer = measurer_for(config)

@@ -21,6 +21,7 @@ from __future__ import annotations
 import time
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,6 +51,9 @@ from services.temporal.motion import MotionModel
 from services.temporal.sampling import predict
 from services.temporal.trellis import Nodes, best_nodes, extend
 from services.verify import Measurer, observations, verify
+
+if TYPE_CHECKING:
+    from services.pipeline.papf import PapfStage, PapfState, TruePosesFn
 
 FloatArray = NDArray[np.float64]
 
@@ -291,9 +295,18 @@ def stage_two(
     config: PipelineConfig,
     rig: Rig,
     groundtruth: GroundTruthFn | None = None,
-    state: TrajectoryState | TemporalState | None = None,
-) -> SingleFrameStage | TemporalStage:
-    """Stage 2 of ``config``: the List Viterbi for the temporal configurations, else the single-frame choice."""
+    state: TrajectoryState | TemporalState | PapfState | None = None,
+    true_poses: TruePosesFn | None = None,
+) -> SingleFrameStage | TemporalStage | PapfStage:
+    """Stage 2 of ``config``: the List Viterbi for the temporal configurations, the particle filter for
+    ``papf`` (it needs ``true_poses``, the sequence's ``groundtruth_angles.json``), else the single-frame choice."""
+    # services.pipeline.papf builds on this module's TemporalStep
+    from services.pipeline.papf import PapfStage, PapfState
+
+    if config.particle_filter:
+        if state is not None and not isinstance(state, PapfState):
+            raise ValueError("the particle filter resumes only from its own checkpoint")
+        return PapfStage(config, rig, true_poses, groundtruth, state)
     if config.temporal_stage:
         if state is not None and not isinstance(state, TemporalState):
             raise ValueError("a temporal configuration resumes only from a temporal checkpoint")
@@ -311,7 +324,7 @@ def with_smoothed(
     return [by_key.get((a.frame_index, a.person_id), a) for a in answers]
 
 
-def prediction_counts(stage: SingleFrameStage | TemporalStage) -> dict[str, int] | None:
+def prediction_counts(stage: SingleFrameStage | TemporalStage | PapfStage) -> dict[str, int] | None:
     """The predictions a stage made and what became of them (None without predictions)."""
     if not isinstance(stage, TemporalStage) or not stage.config.predicts:
         return None

@@ -1,0 +1,1 @@
+"""Baselines the paper compares against: the hierarchical partitioned annealed particle filter (:mod:`.papf`)."""
