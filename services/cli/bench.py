@@ -24,6 +24,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_evidence,
         bench_hypotheses,
         bench_motion,
+        bench_papf,
         bench_preprocess,
         bench_scale,
         bench_temporal,
@@ -40,6 +41,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_trellis,
         bench_motion,
         bench_temporal,
+        bench_papf,
     ]
 
 
