@@ -36,12 +36,14 @@ def write_scene(
     walks: list[tuple[tuple[float, float], tuple[float, float]]] | None = None,
     pace: float = 1.0,
     angles: bool = False,
+    empty_frames: int = 0,
 ) -> Path:
     """Write a sequence of ``people`` walking model figures; returns ``root``.
 
     ``walks`` gives each person's start ``(x, y)`` and step per frame ``(dx, dy)``, metres (default:
     apart, walking the same way). ``pace`` scales how fast the angles change (1: the torso turns 0.3 rad a
-    frame); with ``angles`` the true poses go into ``groundtruth_angles.json`` too."""
+    frame); with ``angles`` the true poses go into ``groundtruth_angles.json`` too; ``empty_frames`` empty-scene
+    frames go into ``background/``."""
     rng = np.random.default_rng(seed)
     rig = small_rig(scale)
     write_calibration(rig, root / "calibration.json")
@@ -55,6 +57,10 @@ def write_scene(
     if walks is not None:
         starts = [np.array([x, y, 1.15]) for (x, y), _ in walks]
         steps = [np.array([dx, dy, 0.0]) for _, (dx, dy) in walks]
+    for k in range(empty_frames):
+        for cam in rig.cameras:
+            noisy = np.clip(backgrounds[cam.name] + rng.normal(0, 3, backgrounds[cam.name].shape), 0, 255)
+            write_image(root / "background" / cam.name / f"{k:06d}.png", noisy.astype(np.uint8))
     gt: dict[int, dict[int, np.ndarray]] = {}
     true_poses: dict[int, list[dict[str, object]]] = {}
     for i in range(n_frames):
