@@ -238,3 +238,50 @@ def test_a_temporal_job_killed_mid_window_gives_the_undisturbed_result(redis_pg,
     people = [p for f in doc["frames"] for p in f["people"]]
     assert people and all(p["smoothed"] is not None for p in people if p["joints"] is not None)
     assert doc["config"]["name"] == "s-det-pred" and doc["config"]["motion"]["provenance"]["clips"]
+
+
+def test_a_papf_job_killed_mid_sequence_gives_the_direct_result(redis_pg, tmp_path):
+    """papf: stage 1 without a library, the particle filter in the trajectory worker; the worker is killed
+    after a checkpoint, the redelivered task resumes from the stored particles and draws the same ones."""
+    scene = write_scene(tmp_path / "papf", n_frames=FRAMES, pace=0.3, angles=True)
+    config = job_config(
+        "papf", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}, "papf": {"particles": 20}}, chunk_size=6
+    )
+    with open_sequence(scene) as seq:
+        reference = run_direct(seq, config)
+    redis_pg.start_worker(queues="frames")
+    trajectory = redis_pg.start_worker(queues="trajectory", beat=True)
+    job_id = redis_pg.submit(scene, config)
+    killed = False
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        job = redis_pg.job(job_id)
+        if job.checkpoint_frames and 0 < job.checkpoint_frames < FRAMES and job.trajectory_blob is not None:
+            for pid in redis_pg.pool_pids(trajectory):
+                os.kill(pid, signal.SIGKILL)
+            killed = True
+            break
+        if job.status in ("done", "failed"):
+            break
+        time.sleep(0.02)
+    assert killed, "the trajectory stage was not seen between checkpoints"
+    status = redis_pg.wait(job_id, timeout=400)
+    assert status["status"] == "done", status["error"]
+    doc = redis_pg.result(job_id)
+    assert comparable(doc) == comparable(reference)
+    assert doc["config"]["stages"] == ["preprocess", "papf"]
+    people = [p for f in doc["frames"] for p in f["people"]]
+    assert people and all(p["joints"] is not None for p in people if p["error_cm"] is not None)
+    assert doc["summary"]["answered"] > 0
+
+
+def test_run_refuses_papf_on_a_sequence_without_true_angles(tmp_path, scene):
+    env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
+    for key in ("POSETRELLIS_DATABASE_URL", "POSETRELLIS_BROKER_URL"):
+        env.pop(key, None)
+    cmd = [sys.executable, "-m", "services.cli", "run", str(scene), "--config", "papf", "--out", str(tmp_path / "r.json")]
+    done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 2
+    line = done.stderr.strip()
+    assert line.count("\n") == 0 and "has no groundtruth_angles.json" in line and "papf" in line, line
+    assert not (tmp_path / "r.json").exists()
