@@ -146,7 +146,9 @@ class FrameFilter:
     """(N,) the last layer's log-likelihoods of the particles before its resampling."""
 
 
-def partitions(motion: MotionModel, frames_apart: int = 1, fps: float | None = None, scale: float = 1.0) -> tuple[Partition, ...]:
+def partitions(
+    motion: MotionModel, frames_apart: int = 1, fps: float | None = None, scale: float = 1.0
+) -> tuple[Partition, ...]:
     """The diffusion of each partition of :data:`PARTITIONS` from the motion model (see the module docstring).
 
     Parameters
@@ -362,9 +364,7 @@ class ParticleFilter:
         self.motion = motion
         self.config = config
 
-    def step(
-        self, log_likelihood: LogLikelihood, rng: np.random.Generator, frames_apart: int = 1
-    ) -> FrameFilter:
+    def step(self, log_likelihood: LogLikelihood, rng: np.random.Generator, frames_apart: int = 1) -> FrameFilter:
         """One frame: the particles move on; returns the frame (its estimate)."""
         parts = partitions(self.motion, frames_apart, scale=self.config.diffusion_scale)
         out = papf_frame(self.particles, log_likelihood, parts, self.config, rng)

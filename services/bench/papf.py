@@ -165,7 +165,9 @@ def bench_papf(
         raise ValueError("no sequences to run")
     config = job_config("papf", {"papf": dict(papf)} if papf else None, seed=seed)
     phi = POSE_INDEX["torso_phi"]
-    answers_all, evals_all, per_sequence, turns_all = [], [], [], []
+    answers_all, evals_all = [], []
+    per_sequence: list[dict[str, Any]] = []
+    turns_all: list[dict[str, Any]] = []
     seconds = 0.0
     n_frames = 0
     kinds = set()
@@ -224,9 +226,7 @@ def bench_papf(
             fr = [i for i in indices if pid in true.people(i)]
             series = [true.people(i)[pid][0][phi] for i in fr]
             for turn in torso_turns(fr, series, fps, pid):
-                turns.append(
-                    {"sequence": path.name, **turn_report(turn, errors.get(pid, {}), heading.get(pid, {}))}
-                )
+                turns.append({"sequence": path.name, **turn_report(turn, errors.get(pid, {}), heading.get(pid, {}))})
         turns_all.extend(turns)
         on = error_statistics([a.online.error_cm for a in answers])
         per_sequence.append(
@@ -250,11 +250,12 @@ def bench_papf(
     summary = {"online": on, **miss_counts(evals_all), "seconds_per_triplet": seconds / max(n_frames, 1)}
     pc = config.papf
 
-    def f(x: float | None, w: int = 5) -> str:
+    def f(x: Any, w: int = 5) -> str:
         return "-".rjust(w) if x is None else f"{x:{w}.1f}"
 
     lines = [
-        f"bench papf: {len(paths)} sequence(s) ({', '.join(sorted(kinds))}) from {data or paths[0]}, {n_frames} frames; "
+        f"bench papf: {len(paths)} sequence(s) ({', '.join(sorted(kinds))}) from {data or paths[0]}, "
+        f"{n_frames} frames; "
         f"{pc.particles} particles, {pc.layers} layers, survival rate {pc.survival_rate:g}, seed {seed}",
         "",
         f"{'sequence':18s} {'frames':>6s} {'mean/median cm':>15s} {'answered/truth':>15s} {'missed':>7s} "
@@ -273,17 +274,17 @@ def bench_papf(
         f"{summary['missed']} missed, {summary['false_answers']} false answers; "
         f"{summary['seconds_per_triplet']:.2f} s CPU per triplet",
         "",
-        f"large torso turns (>= 90 deg at > 60 deg/s): {len(turns_all)}, "
-        f"lost {sum(t['lost'] for t in turns_all)}",
+        f"large torso turns (>= 90 deg at > 60 deg/s): {len(turns_all)}, lost {sum(t['lost'] for t in turns_all)}",
         f"{'sequence':18s} {'person':>6s} {'frames':>11s} {'turn deg':>8s} {'peak deg/s':>10s} "
         f"{'error cm before/during/after':>29s} {'heading err deg before/during/after':>36s} lost",
     ]
-    for t in turns_all:
+    for tr in turns_all:
         lines.append(
-            f"{t['sequence']:18s} {t['person']:6d} {t['frames'][0]:5d}-{t['frames'][1]:<5d} {t['turn_deg']:8.0f} "
-            f"{t['peak_deg_s']:10.0f} {f(t['error_cm_before'], 9)}/{f(t['error_cm_during'], 9)}/"
-            f"{f(t['error_cm_after'], 9)} {f(t['heading_error_deg_before'], 11)}/"
-            f"{f(t['heading_error_deg_during'], 11)}/{f(t['heading_error_deg_after'], 12)} {'yes' if t['lost'] else 'no'}"
+            f"{tr['sequence']:18s} {tr['person']:6d} {tr['frames'][0]:5d}-{tr['frames'][1]:<5d} {tr['turn_deg']:8.0f} "
+            f"{tr['peak_deg_s']:10.0f} {f(tr['error_cm_before'], 9)}/{f(tr['error_cm_during'], 9)}/"
+            f"{f(tr['error_cm_after'], 9)} {f(tr['heading_error_deg_before'], 11)}/"
+            f"{f(tr['heading_error_deg_during'], 11)}/{f(tr['heading_error_deg_after'], 12)} "
+            f"{'yes' if tr['lost'] else 'no'}"
         )
     document = {
         "summary": summary,

@@ -14,8 +14,8 @@ from sqlalchemy import func, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
-from services.io.records import decode_observation, decode_state, encode_observation, encode_state
 from services.io.papf import decode_stage_blob, encode_papf_state
+from services.io.records import decode_observation, decode_state, encode_observation, encode_state
 from services.io.temporal import encode_temporal_state
 from services.persistence.models import (
     ApiToken,

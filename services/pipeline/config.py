@@ -176,7 +176,7 @@ class PipelineConfig:
 
     @property
     def particle_filter(self) -> bool:
-        """Whether stage 2 is the particle filter baseline (``papf``; stage 1 then keeps the evidence without a library)."""
+        """Whether stage 2 is the particle filter baseline (``papf``; stage 1 keeps the evidence without a library)."""
         return "papf" in _NEEDS[self.name]
 
     def check_available(self) -> None:
@@ -195,7 +195,8 @@ class PipelineConfig:
             )
         if self.particle_filter and self.library is not None:
             raise ValueError(
-                f"configuration {self.name!r} samples its poses itself and uses no exemplar library; leave out --library"
+                f"configuration {self.name!r} samples its poses itself and uses no exemplar library; "
+                "leave out --library"
             )
 
     def to_dict(self) -> dict[str, Any]:

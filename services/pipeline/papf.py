@@ -38,7 +38,7 @@ from services.pipeline.stages import Choice, GroundTruthFn, answer_frame, measur
 from services.pipeline.temporal import TemporalStep
 from services.pipeline.track import associate
 from services.temporal.motion import MotionModel
-from services.verify import Measurer, observations, score
+from services.verify import Measurer, ViewObservation, observations, score
 
 FloatArray = NDArray[np.float64]
 TruePosesFn = Callable[[int], Mapping[int, tuple[FloatArray, FloatArray]]]
@@ -157,7 +157,7 @@ def papf_step(
         obs = [] if person.evidence is None else observations(person.evidence, rig, config.verify)
         if particles is not None and obs:
 
-            def log_likelihood(poses: FloatArray, at: FloatArray, obs: list = obs) -> FloatArray:  # type: ignore[type-arg]
+            def log_likelihood(poses: FloatArray, at: FloatArray, obs: list[ViewObservation] = obs) -> FloatArray:
                 return score(measurer.measure(obs, poses, at), config.likelihoods)[0]
 
             rng = np.random.default_rng([config.seed, tid, index])

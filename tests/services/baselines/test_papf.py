@@ -157,8 +157,8 @@ def test_the_class_agrees_with_the_pure_function_and_the_same_generator_gives_th
 
 
 def test_the_configuration_names_a_bad_field():
-    with pytest.raises(ConfigError, match="papf.survival_rate"):
+    with pytest.raises(ConfigError, match=r"papf\.survival_rate"):
         PapfConfig(survival_rate=1.0)
-    with pytest.raises(ConfigError, match="papf.particles"):
+    with pytest.raises(ConfigError, match=r"papf\.particles"):
         PapfConfig.from_dict({"particles": 1})
     assert PapfConfig.from_dict(PapfConfig().to_dict()) == PapfConfig()

@@ -279,7 +279,17 @@ def test_run_refuses_papf_on_a_sequence_without_true_angles(tmp_path, scene):
     env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
     for key in ("POSETRELLIS_DATABASE_URL", "POSETRELLIS_BROKER_URL"):
         env.pop(key, None)
-    cmd = [sys.executable, "-m", "services.cli", "run", str(scene), "--config", "papf", "--out", str(tmp_path / "r.json")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "services.cli",
+        "run",
+        str(scene),
+        "--config",
+        "papf",
+        "--out",
+        str(tmp_path / "r.json"),
+    ]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     line = done.stderr.strip()

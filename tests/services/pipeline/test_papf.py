@@ -114,9 +114,9 @@ def test_run_direct_is_the_two_stages_and_is_deterministic(scene, stage1, config
 def test_without_true_angles_it_is_refused_with_a_message(tmp_path, config):
     seq_dir = write_scene(tmp_path / "seq", n_frames=2)
     with open_sequence(seq_dir) as seq:
-        with pytest.raises(ValueError, match="no groundtruth_angles.json; the papf baseline needs it"):
+        with pytest.raises(ValueError, match=r"no groundtruth_angles\.json; the papf baseline needs it"):
             run_direct(seq, config)
-        with pytest.raises(ValueError, match="groundtruth_angles.json"):
+        with pytest.raises(ValueError, match=r"groundtruth_angles\.json"):
             stage_two(config, seq.rig)
 
 
