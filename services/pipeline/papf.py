@@ -33,9 +33,8 @@ from services.body.model import N_DOF
 from services.geometry.camera import Rig
 from services.pipeline.config import PipelineConfig
 from services.pipeline.evaluate import match_people
-from services.pipeline.records import FrameAnswers, FrameObservation, PersonAnswer
+from services.pipeline.records import FrameAnswers, FrameObservation, PersonAnswer, TemporalStep
 from services.pipeline.stages import Choice, GroundTruthFn, answer_frame, measurer_for
-from services.pipeline.temporal import TemporalStep
 from services.pipeline.track import associate
 from services.temporal.motion import MotionModel
 from services.verify import Measurer, ViewObservation, observations, score

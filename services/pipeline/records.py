@@ -279,6 +279,15 @@ class FrameAnswers:
 
 
 @dataclass(frozen=True, eq=False)
+class TemporalStep:
+    """One frame's output of a stage 2 (:mod:`services.pipeline.temporal`, :mod:`services.pipeline.papf`): its
+    on-line answers (and evaluation), and answers of earlier frames now smoothed."""
+
+    frame: FrameAnswers
+    smoothed: tuple[PersonAnswer, ...]
+
+
+@dataclass(frozen=True, eq=False)
 class TrajectoryState:
     """What the trajectory stage carries from one frame to the next.
 

@@ -20,14 +20,14 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import asdict, dataclass, replace
-from typing import TYPE_CHECKING
+from dataclasses import asdict, replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from services.geometry.camera import Rig
 from services.pipeline.config import PipelineConfig
+from services.pipeline.papf import PapfStage, PapfState, TruePosesFn
 from services.pipeline.records import (
     FrameAnswers,
     FrameObservation,
@@ -35,6 +35,7 @@ from services.pipeline.records import (
     PersonAnswer,
     PersonObservation,
     TemporalState,
+    TemporalStep,
     Track,
     TrajectoryState,
 )
@@ -52,18 +53,7 @@ from services.temporal.sampling import predict
 from services.temporal.trellis import Nodes, best_nodes, extend
 from services.verify import Measurer, observations, verify
 
-if TYPE_CHECKING:
-    from services.pipeline.papf import PapfStage, PapfState, TruePosesFn
-
 FloatArray = NDArray[np.float64]
-
-
-@dataclass(frozen=True, eq=False)
-class TemporalStep:
-    """One frame's output: its on-line answers (and evaluation), and answers of earlier frames now smoothed."""
-
-    frame: FrameAnswers
-    smoothed: tuple[PersonAnswer, ...]
 
 
 def detection_nodes(person: PersonObservation) -> Nodes:
@@ -300,9 +290,6 @@ def stage_two(
 ) -> SingleFrameStage | TemporalStage | PapfStage:
     """Stage 2 of ``config``: the List Viterbi for the temporal configurations, the particle filter for
     ``papf`` (it needs ``true_poses``, the sequence's ``groundtruth_angles.json``), else the single-frame choice."""
-    # services.pipeline.papf builds on this module's TemporalStep
-    from services.pipeline.papf import PapfStage, PapfState
-
     if config.particle_filter:
         if state is not None and not isinstance(state, PapfState):
             raise ValueError("the particle filter resumes only from its own checkpoint")
