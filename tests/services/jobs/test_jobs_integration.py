@@ -195,6 +195,21 @@ def test_run_refuses_configurations_that_do_not_exist_yet(tmp_path, scene):
     assert not (tmp_path / "r.json").exists()
 
 
+def _kill_between_checkpoints(redis_pg, job_id: int, trajectory: subprocess.Popen[bytes]) -> bool:
+    """Kill the trajectory worker's pool once the job has a checkpoint short of its last frame; whether it did."""
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        job = redis_pg.job(job_id)
+        if job.checkpoint_frames and 0 < job.checkpoint_frames < FRAMES and job.trajectory_blob is not None:
+            for pid in redis_pg.pool_pids(trajectory):
+                os.kill(pid, signal.SIGKILL)
+            return True
+        if job.status in ("done", "failed"):
+            return False
+        time.sleep(0.02)
+    return False
+
+
 def test_a_temporal_job_killed_mid_window_gives_the_undisturbed_result(redis_pg, scene, tiny_library_path):
     """s-det-pred: the trajectory worker is killed after its first checkpoint; the redelivered task resumes
     there, recomputes the frames after it (drawing the same predictions) and the result is the direct run's."""
@@ -217,19 +232,9 @@ def test_a_temporal_job_killed_mid_window_gives_the_undisturbed_result(redis_pg,
         queues="trajectory", beat=True, env={"POSETRELLIS_TRAJECTORY_CHECKPOINT_FRAMES": "5"}
     )
     job_id = redis_pg.submit(scene, config)
-    killed = False
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        job = redis_pg.job(job_id)
-        if job.checkpoint_frames and 0 < job.checkpoint_frames < FRAMES and job.trajectory_blob is not None:
-            for pid in redis_pg.pool_pids(trajectory):
-                os.kill(pid, signal.SIGKILL)
-            killed = True
-            break
-        if job.status in ("done", "failed"):
-            break
-        time.sleep(0.05)
-    assert killed, "the trajectory stage was not seen between checkpoints"
+    assert _kill_between_checkpoints(redis_pg, job_id, trajectory), (
+        "the trajectory stage was not seen between checkpoints"
+    )
     status = redis_pg.wait(job_id, timeout=400)
     assert status["status"] == "done", status["error"]
     doc = redis_pg.result(job_id)
@@ -252,19 +257,9 @@ def test_a_papf_job_killed_mid_sequence_gives_the_direct_result(redis_pg, tmp_pa
     redis_pg.start_worker(queues="frames")
     trajectory = redis_pg.start_worker(queues="trajectory", beat=True)
     job_id = redis_pg.submit(scene, config)
-    killed = False
-    deadline = time.monotonic() + 300
-    while time.monotonic() < deadline:
-        job = redis_pg.job(job_id)
-        if job.checkpoint_frames and 0 < job.checkpoint_frames < FRAMES and job.trajectory_blob is not None:
-            for pid in redis_pg.pool_pids(trajectory):
-                os.kill(pid, signal.SIGKILL)
-            killed = True
-            break
-        if job.status in ("done", "failed"):
-            break
-        time.sleep(0.02)
-    assert killed, "the trajectory stage was not seen between checkpoints"
+    assert _kill_between_checkpoints(redis_pg, job_id, trajectory), (
+        "the trajectory stage was not seen between checkpoints"
+    )
     status = redis_pg.wait(job_id, timeout=400)
     assert status["status"] == "done", status["error"]
     doc = redis_pg.result(job_id)
