@@ -21,11 +21,12 @@ circular mean, :func:`estimate`); the resampled particles carry over to the next
 **The diffusion covariance** comes from the motion model's training data: partition ``k``'s noise is
 the Gaussian of Eq. 10 fitted on the training clips (:class:`services.temporal.motion.MotionModel`,
 ``posetrellis fit motion``) for the same group of the state (the root and torso Gaussians side by side
-for the first partition, the head's, the arm Gaussian for each arm), at the sequence's frame rate and
-for the frames since the last update (its ``Sigma ~ dt ** alpha`` law), times ``diffusion_scale ** 2``.
-Its mean (the fitted drift) is added as well. With more than one layer per partition
-(``layers_per_partition``), later layers of the same partition diffuse with the covariance times the
-survival rate per layer (the narrowing of Deutscher & Reid's annealing). Angles are clipped to the
+for the first partition, the head's, the arm Gaussian for each arm), at the sequence's frame rate,
+times ``diffusion_scale ** 2``; its mean (the fitted drift) is added as well. After ``n`` frames without
+an update (a person missed in between) the noise is ``n`` frames of it, mean and covariance times
+``n``: what the filter, diffusing once per frame, would have spread to without evidence. With more than
+one layer per partition (``layers_per_partition``), later layers of the same partition diffuse with the
+covariance times the survival rate per layer (the narrowing of Deutscher & Reid's annealing). Angles are clipped to the
 body model's joint limits after a diffusion; the torso heading wraps.
 
 Everything random comes from the ``numpy.random.Generator`` the caller passes (in the pipeline seeded
@@ -155,7 +156,8 @@ def partitions(
     ----------
     motion : MotionModel
     frames_apart : int
-        Frames since the particles were last updated (a person missed in between).
+        Frames since the particles were last updated (a person missed in between): that many frames of
+        per-frame diffusion, mean and covariance times ``frames_apart``.
     fps : float, optional
         The sequence's frame rate; default the model's.
     scale : float
@@ -163,8 +165,10 @@ def partitions(
     """
     if not (np.isfinite(scale) and scale > 0):
         raise ValueError(f"scale must be positive, got {scale!r}")
-    m = motion.scaled(frames_apart, fps)
-    g = m.groups
+    if isinstance(frames_apart, bool) or int(frames_apart) != frames_apart or frames_apart < 1:
+        raise ValueError(f"frames_apart must be a positive integer, got {frames_apart!r}")
+    steps = float(frames_apart)
+    g = motion.scaled(1, fps).groups
 
     def block(*gs: Any) -> tuple[FloatArray, FloatArray]:
         mean = np.concatenate([x.mean for x in gs])
@@ -174,7 +178,7 @@ def partitions(
             n = len(x.mean)
             cov[k : k + n, k : k + n] = x.cov
             k += n
-        return mean, cov * scale**2
+        return mean * steps, cov * (steps * scale**2)
 
     blocks = {
         "root_torso": block(g["root"], g["torso"]),

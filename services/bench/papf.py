@@ -239,6 +239,7 @@ def bench_papf(
                 **miss_counts(ev),
                 "seconds_per_triplet": s / max(len(indices), 1),
                 "late_inits": stage.state.late_inits,
+                "handovers": stage.state.handovers,
                 "uninitialised": stage.state.uninitialised,
                 "turns": len(turns),
                 "heading_error_deg_mean": float(np.mean([v for h in heading.values() for v in h.values()]))

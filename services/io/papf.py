@@ -47,6 +47,8 @@ def encode_papf_state(state: PapfState) -> bytes:
         "last_index": state.last_index,
         "next_id": state.next_id,
         "late_inits": state.late_inits,
+        "handovers": state.handovers,
+        "started": list(state.started),
         "uninitialised": state.uninitialised,
         "tracks": tracks,
     }
@@ -83,16 +85,18 @@ def decode_papf_state(blob: bytes) -> PapfState:
             particles = z[f"t{k}.particles"].reshape(-1, STATE_DIM) if d["particles"] else None
             root = np.asarray(d["root"], dtype=np.float64).reshape(3)
             tracks.append(PapfTrack(int(d["id"]), root, int(d["last_seen"]), particles, int(d["updated"])))
+        return PapfState(
+            first_index=meta["first_index"],
+            last_index=meta["last_index"],
+            next_id=int(meta["next_id"]),
+            tracks=tuple(tracks),
+            late_inits=int(meta["late_inits"]),
+            handovers=int(meta["handovers"]),
+            started=tuple(int(i) for i in meta["started"]),
+            uninitialised=int(meta["uninitialised"]),
+        )
     except (KeyError, ValueError, TypeError) as exc:
         raise ValueError(f"not a papf checkpoint: {exc}") from exc
-    return PapfState(
-        first_index=meta["first_index"],
-        last_index=meta["last_index"],
-        next_id=int(meta["next_id"]),
-        tracks=tuple(tracks),
-        late_inits=int(meta["late_inits"]),
-        uninitialised=int(meta["uninitialised"]),
-    )
 
 
 def decode_stage_blob(blob: bytes) -> TemporalState | PapfState:

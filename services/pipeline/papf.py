@@ -1,18 +1,23 @@
 """Stage 2 of ``papf``: the partitioned annealed particle filter baseline (:mod:`services.baselines.papf`) per person.
 
 Per frame, in frame order: people are associated with tracks (:func:`services.pipeline.track.associate`,
-as in the other configurations); a track's particles are initialised from the true pose
-(``groundtruth_angles.json``) of the true person its detection is matched to (:func:`match_people`,
-the project's matching rule) in the track's first frame, as the paper initialised the filter from the
-ground truth at each sequence's first frame; a person who enters later is initialised from the ground
-truth at their own first frame (counted in :attr:`PapfState.late_inits`), and a detection that matches
-no true person (a false detection) has no filter and no pose. Every frame a track's person is found in,
+as in the other configurations). The filter starts from the ground truth once per true person, as the
+paper initialised it at each sequence's first frame: a track without particles whose detection is
+matched (:func:`match_people`, the project's matching rule) to a true person whose filter was never
+started gets all its particles at that person's true pose and root (``groundtruth_angles.json``); for
+the people of the first frame that is the first frame, a person who enters later is started at their
+own first frame (counted in :attr:`PapfState.late_inits`). The ground truth is never used again: when
+pre-processing loses a person for longer than ``papf.max_gap_frames`` their track ends, its filter
+goes dormant, and a later track of an already started person takes over the nearest dormant filter
+(by the last detection's root; counted in :attr:`PapfState.handovers`), continuing from its particles
+as the original filter, which runs on every frame, would; a detection with neither (a false
+detection) has no filter and no pose. Every frame a track's person is found in,
 the filter runs its annealing layers (:func:`services.baselines.papf.papf_frame`) against the person's
 stored stage-1 evidence, scored by the shape likelihood of Eq. 4 that verification uses
 (:func:`services.verify.score` of :meth:`services.verify.Measurer.measure` over
-:func:`services.verify.observations`), with the motion model's Gaussians for the frames since its last
-update as diffusion. Its estimate is the person's on-line answer (there is no smoothed answer). A track
-not found for more than ``papf.max_gap_frames`` frames ends.
+:func:`services.verify.observations`), with the motion model's per-frame Gaussians, once per frame since
+its last update (:func:`services.baselines.papf.partitions`), as diffusion. Its estimate is the person's
+on-line answer (there is no smoothed answer).
 
 Randomness comes from ``numpy.random.default_rng([seed, track id, frame])``, and the whole state
 (:class:`PapfState`, the particles included) is the checkpoint, so a step recomputed after a
@@ -82,23 +87,23 @@ class PapfState:
     next_id: int = 0
     tracks: tuple[PapfTrack, ...] = ()
     late_inits: int = 0
-    """Tracks initialised from the ground truth after the sequence's first frame (people who entered later)."""
+    """Filters started from the ground truth after the sequence's first frame (people who entered later)."""
+    handovers: int = 0
+    """Tracks that took over a dormant filter (their person was lost for longer than ``max_gap_frames``)."""
     uninitialised: int = 0
-    """Detections (person-frames) with no filter: no true person to initialise one from."""
+    """Detections (person-frames) with no filter: neither a true person never started nor a dormant filter."""
+    started: tuple[int, ...] = ()
+    """The true people whose filters were started from the ground truth."""
 
 
-def _initial(
-    position: FloatArray, true_poses: Mapping[int, tuple[FloatArray, FloatArray]], n: int
-) -> FloatArray | None:
+def _true_person(position: FloatArray, true_poses: Mapping[int, tuple[FloatArray, FloatArray]]) -> int | None:
+    """The true person a detection at ``position`` is matched to (None: none within the matching distance)."""
     ids = sorted(true_poses)
     if not ids:
         return None
     roots = np.array([true_poses[i][1] for i in ids], dtype=np.float64)
     pairs = match_people(np.asarray(position, dtype=np.float64).reshape(1, 3), roots)
-    if not pairs:
-        return None
-    pose, root = true_poses[ids[pairs[0][1]]]
-    return initial_particles(pose, root, n)
+    return ids[pairs[0][1]] if pairs else None
 
 
 def papf_step(
@@ -139,9 +144,10 @@ def papf_step(
     start = time.perf_counter()
     people = observation.people
     live = {t.id: t for t in state.tracks if index - t.last_seen <= pc.max_gap_frames}
+    dormant = {t.id: t for t in state.tracks if t.id not in live and t.particles is not None}
     roots = np.array([p.position for p in people], dtype=np.float64).reshape(-1, 3)
     ids, next_id = associate({i: t.root for i, t in live.items()}, roots, state.next_id, config.track.max_step_m)
-    late, bare = state.late_inits, state.uninitialised
+    late, handovers, bare, started = state.late_inits, state.handovers, state.uninitialised, list(state.started)
     updated: dict[int, PapfTrack] = {}
     choices: list[Choice | None] = []
     for k, person in enumerate(people):
@@ -150,8 +156,16 @@ def papf_step(
         particles = None if old is None else old.particles
         since = 1 if old is None or old.particles is None else index - old.updated
         if particles is None:
-            particles = _initial(person.position, true_poses, pc.particles)
-            late += int(particles is not None and index != first)
+            who = _true_person(person.position, true_poses)
+            if who is not None and who not in started:
+                particles = initial_particles(*true_poses[who], pc.particles)
+                started.append(who)
+                late += int(index != first)
+            elif dormant:
+                near = min(dormant, key=lambda i: (float(np.linalg.norm(dormant[i].root - roots[k])), i))
+                particles, since = dormant[near].particles, index - dormant[near].updated
+                del dormant[near]
+                handovers += 1
         choice = None
         obs = [] if person.evidence is None else observations(person.evidence, rig, config.verify)
         if particles is not None and obs:
@@ -169,9 +183,9 @@ def papf_step(
         elif particles is None:
             bare += 1
         choices.append(choice)
-        was = old.updated if choice is None and old is not None and old.particles is not None else index
+        was = index - since if choice is None and particles is not None else index
         updated[tid] = PapfTrack(tid, roots[k].copy(), index, particles, was)
-    for tid, t in live.items():
+    for tid, t in {**dormant, **live}.items():
         updated.setdefault(tid, t)
     answers, evaluation, _ = answer_frame(
         index,
@@ -183,7 +197,9 @@ def papf_step(
     )
     seconds = (time.perf_counter() - start) / max(len(people), 1)
     answers = [replace(a, seconds=seconds) for a in answers]
-    new_state = PapfState(first, index, int(next_id), tuple(updated[t] for t in sorted(updated)), late, bare)
+    new_state = PapfState(
+        first, index, int(next_id), tuple(updated[t] for t in sorted(updated)), late, handovers, bare, tuple(started)
+    )
     return new_state, FrameAnswers(index, tuple(sorted(answers, key=lambda a: a.person_id)), evaluation)
 
 
@@ -245,7 +261,8 @@ class PapfStage:
 
 
 def papf_counts(stage: object) -> dict[str, int] | None:
-    """Late initialisations and detections without a filter (None for other stages)."""
+    """Late starts from the ground truth, handovers and detections without a filter (None for other stages)."""
     if not isinstance(stage, PapfStage):
         return None
-    return {"late_inits": stage.state.late_inits, "uninitialised": stage.state.uninitialised}
+    s = stage.state
+    return {"late_inits": s.late_inits, "handovers": s.handovers, "uninitialised": s.uninitialised}

@@ -39,10 +39,13 @@ def test_the_partitions_cover_the_state_once_in_the_body_hierarchy_with_the_moti
     np.testing.assert_array_equal(parts[1].cov, g["head"].cov)
     np.testing.assert_array_equal(parts[2].cov, g["arm"].cov)
     np.testing.assert_array_equal(parts[3].mean, g["arm"].mean)
-    # two frames apart: the motion model's law, and the scale on the standard deviations
-    two = partitions(MOTION, 2, scale=1.5)
-    alpha = MOTION.exponents["head"]
-    np.testing.assert_allclose(two[1].cov, g["head"].cov * 2**alpha * 1.5**2)
+    # two frames apart: two frames of per-frame diffusion, and the scale on the standard deviations
+    three = partitions(MOTION, 3, scale=1.5)
+    np.testing.assert_allclose(three[1].cov, g["head"].cov * 3 * 1.5**2)
+    np.testing.assert_allclose(three[2].cov, g["arm"].cov * 3 * 1.5**2)
+    np.testing.assert_allclose(three[0].mean[3:], g["torso"].mean * 3)
+    # at another frame rate: the motion model's own law for one frame there
+    np.testing.assert_allclose(partitions(MOTION, fps=10.0)[1].cov, MOTION.at_fps(10.0).groups["head"].cov)
 
 
 def test_weights_are_normalised_powers_and_uniform_without_a_finite_likelihood():

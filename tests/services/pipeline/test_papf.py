@@ -134,3 +134,23 @@ def test_papf_needs_no_library_and_refuses_one():
     with pytest.raises(ValueError, match="uses no exemplar library"):
         config.check_available()
     job_config("papf").check_available()
+
+
+def test_a_person_lost_for_long_continues_from_their_dormant_filter_not_from_the_truth(stage1, config):
+    """The ground truth starts each person's filter once: when pre-processing loses the person for longer
+    than max_gap_frames, the new track takes over the old track's particles."""
+    observations, rig, gt, true = stage1
+    lost = [o if o.index not in (2, 3) else replace(o, people=()) for o in observations]
+    cfg = replace(config, papf=replace(config.papf, max_gap_frames=1))
+    stage = PapfStage(cfg, rig, true.people, gt.people)
+    steps = [stage.step(o) for o in lost]
+    ids = [a.person_id for st in steps for a in st.frame.answers]
+    assert ids == [0, 0, 1, 1]  # a new track after the gap
+    s = stage.state
+    assert s.handovers == 1 and s.late_inits == 0 and s.started == (0,) and s.uninitialised == 0
+    errors = [a.online.error_cm for st in steps for a in st.frame.answers]
+    assert all(e is not None for e in errors) and max(errors) < 2 * STATED_ERROR_CM, errors
+    # the old track's filter went over to the new one: one filter, not two
+    assert [t.id for t in s.tracks if t.particles is not None] == [1]
+    back = decode_papf_state(encode_papf_state(s))
+    assert (back.handovers, back.started, back.late_inits) == (1, (0,), 0)
