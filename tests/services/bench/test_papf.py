@@ -41,3 +41,21 @@ def test_the_turn_report_averages_the_windows_and_says_when_the_heading_was_lost
     assert turn_report(turn, errors, lost)["lost"]
     # no answers after the turn: nothing to say it was lost
     assert not turn_report(turn, {}, {i: 150.0 for i in range(15)})["lost"]
+
+
+def test_the_command_writes_its_json_and_refuses_a_sequence_without_true_angles(tmp_path, capsys):
+    import json
+
+    from services.cli import main
+    from tests.helpers.scenes import write_scene
+
+    scene = write_scene(tmp_path / "seq", n_frames=3, pace=0.1, angles=True, empty_frames=2)
+    out = tmp_path / "p.json"
+    argv = ["bench", "papf", "--data", str(scene), "--no-progress", "--set", "particles=10"]
+    assert main([*argv, "--frames", "2", "--json", str(out)]) == 0
+    doc = json.loads(out.read_text())
+    assert doc["frames"] == 2 and doc["papf"]["particles"] == 10 and doc["summary"]["person_frames_truth"] == 2
+    assert "bench papf: 1 sequence(s)" in capsys.readouterr().out
+    (scene / "groundtruth_angles.json").unlink()
+    assert main(argv) == 2
+    assert "no groundtruth_angles.json" in capsys.readouterr().err
