@@ -25,6 +25,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_evidence,
         bench_hypotheses,
         bench_motion,
+        bench_papf,
         bench_preprocess,
         bench_scale,
         bench_temporal,
@@ -42,6 +43,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_motion,
         bench_temporal,
         bench_api,
+        bench_papf,
     ]
 
 
