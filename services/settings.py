@@ -36,7 +36,14 @@ class Settings(BaseSettings):
     broker_url: str = ""
     data: Path | None = None
     stall_seconds: float = 120.0
-    """A queued task whose chunk has made no progress for this long is sent again (lost messages)."""
+    """A queued task that no worker has started for this long is sent again (lost messages: a broker
+    restarted without persistence)."""
+    heartbeat_seconds: float = Field(default=3.0, gt=0)
+    """Each worker records that it is alive (the ``workers`` table) every this many seconds, and looks
+    for work lost by dead workers as often."""
+    worker_dead_seconds: float = Field(default=15.0, gt=0)
+    """A worker silent for this long is dead: the chunks and trajectory stages it held are sent again at
+    once. Work held by a live worker is never sent again, however long it runs."""
     task_retries: int = 5
     """How often a task is retried after a transient error (connection lost, database restarting)."""
     trajectory_checkpoint_frames: int = Field(default=25, ge=1)

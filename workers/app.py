@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import logging
 import os
+import socket
+from typing import Any, ClassVar
 
 from services.threads import default_single_threaded
 
@@ -10,15 +13,72 @@ from services.threads import default_single_threaded
 # machine before this); OpenCV's threads are limited per pool process below
 default_single_threaded()
 
-from celery import Celery  # noqa: E402
+from celery import Celery, bootsteps  # noqa: E402
 from celery.signals import worker_init, worker_process_init  # noqa: E402
 
+from services.jobs import recovery  # noqa: E402
 from services.jobs.queue import celery_config  # noqa: E402
-from services.persistence.db import dispose_engines  # noqa: E402
+from services.persistence import repositories as repo  # noqa: E402
+from services.persistence.db import dispose_engines, private_session_factory  # noqa: E402
 from services.settings import get_settings  # noqa: E402
+
+log = logging.getLogger(__name__)
 
 app = Celery("posetrellis", include=["workers.tasks"])
 app.conf.update(celery_config(get_settings()))
+
+
+class Liveness(bootsteps.StartStopStep):
+    """The worker's heartbeat (a ``workers`` row, every ``POSETRELLIS_HEARTBEAT_SECONDS``) and, on each beat,
+    the recovery of work that dead workers held (:func:`services.jobs.recovery.reconcile`): no separate
+    beat process is needed for a killed worker's chunks to be sent again within seconds.
+
+    Runs in the main process (the pool processes may all be busy), on the worker's timer: the event loop
+    with Redis, a timer thread with the embedded broker, hence a database engine of its own."""
+
+    requires: ClassVar[set[str]] = {"celery.worker.components:Timer"}
+
+    def __init__(self, parent: Any, **kwargs: Any) -> None:
+        super().__init__(parent, **kwargs)
+        self.tref: Any = None
+        self.name = ""
+        self.queues = ""
+        self.factory: Any = None
+
+    def start(self, worker: Any) -> None:
+        settings = get_settings()
+        self.name = str(worker.hostname)
+        self.queues = ",".join(sorted(worker.app.amqp.queues.consume_from or ()))[:200]
+        self.factory = private_session_factory(settings.database_url)
+        self._beat(reconcile=False)
+        self.tref = worker.timer.call_repeatedly(settings.heartbeat_seconds, self._beat, priority=10)
+
+    def stop(self, worker: Any) -> None:
+        if self.tref is not None:
+            self.tref.cancel()
+            self.tref = None
+        if self.factory is not None:
+            try:
+                with self.factory.begin() as s:
+                    repo.forget_worker(s, self.name)
+            except Exception:  # shutting down: the row then simply goes silent
+                log.warning("could not remove worker %s from the workers table", self.name)
+
+    def _beat(self, reconcile: bool = True) -> None:
+        settings = get_settings()
+        try:
+            with self.factory.begin() as s:
+                repo.heartbeat(s, self.name, socket.gethostname(), os.getpid(), self.queues)
+            if reconcile:
+                with self.factory.begin() as s:
+                    sent = recovery.reconcile(s, app, settings.stall_seconds, settings.worker_dead_seconds)
+                if sent["chunks"] or sent["trajectories"]:
+                    log.warning("sent again work that was lost: %s", sent)
+        except Exception as exc:  # the database may be restarting: beat again next time
+            log.warning("heartbeat of %s failed: %s: %s", self.name, type(exc).__name__, exc)
+
+
+app.steps["worker"].add(Liveness)
 
 
 @worker_init.connect

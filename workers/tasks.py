@@ -66,7 +66,7 @@ _RETRY = {
 @app.task(name=DETECT_TASK, bind=True, **_RETRY)
 def detect_chunk(self: Task, job_id: int, chunk: int) -> int:
     """Stage 1 of one chunk; the task that completes the last chunk enqueues the trajectory stage."""
-    if runners.run_detect(get_settings(), job_id, chunk):
+    if runners.run_detect(get_settings(), job_id, chunk, self.request.hostname, self.request.id):
         submit.enqueue_trajectory(app, job_id)
     return job_id
 
@@ -74,16 +74,17 @@ def detect_chunk(self: Task, job_id: int, chunk: int) -> int:
 @app.task(name=TRAJECTORY_TASK, bind=True, **_RETRY)
 def trajectory(self: Task, job_id: int) -> int:
     """Stage 2 of a job, in frame order, on the trajectory queue."""
-    runners.run_trajectory(get_settings(), job_id)
+    runners.run_trajectory(get_settings(), job_id, self.request.hostname, self.request.id)
     return job_id
 
 
 @app.task(name=RECONCILE_TASK, acks_late=False, ignore_result=True)
 def reconcile() -> dict[str, int]:
-    """Periodic (beat): send again work whose messages were lost."""
+    """Periodic (beat): send again work that dead workers held or whose messages were lost (every worker
+    also does this on its heartbeat, :mod:`workers.app`; beat is for deployments that want it anyway)."""
     settings = get_settings()
     with transaction(settings.database_url) as session:
-        return recovery.reconcile(session, app, settings.stall_seconds)
+        return recovery.reconcile(session, app, settings.stall_seconds, settings.worker_dead_seconds)
 
 
 class LibraryTask(Task):

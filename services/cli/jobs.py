@@ -105,15 +105,19 @@ def register(sub: Any) -> None:
     c.set_defaults(handler=_users_create)
 
 
-def worker_command(queues: str, concurrency: int | None, beat: bool = False, loglevel: str = "INFO") -> list[str]:
-    from services.jobs.queue import QUEUES
+def worker_command(
+    queues: str, concurrency: int | None, beat: bool = False, loglevel: str = "INFO", prefix: str = "posetrellis"
+) -> list[str]:
+    """The ``celery worker`` command line; every worker gets a node name of its own (its liveness is kept
+    under that name, :func:`services.jobs.queue.unique_node_name`)."""
+    from services.jobs.queue import QUEUES, unique_node_name
 
     names = [q.strip() for q in queues.split(",") if q.strip()]
     unknown = [q for q in names if q not in QUEUES]
     if not names or unknown:
         raise CliError(f"--queues must name some of {', '.join(QUEUES)}, got {queues!r}")
     cmd = [sys.executable, "-m", "celery", "-A", "workers.app", "worker", "--queues", ",".join(names)]
-    cmd += ["--loglevel", loglevel, "--without-gossip", "--without-mingle"]
+    cmd += ["--loglevel", loglevel, "--without-gossip", "--without-mingle", "-n", unique_node_name(prefix)]
     if concurrency is not None:
         if concurrency < 1:
             raise CliError(f"--concurrency must be at least 1, got {concurrency}")
@@ -124,6 +128,10 @@ def worker_command(queues: str, concurrency: int | None, beat: bool = False, log
 
 
 def _worker(args: argparse.Namespace) -> int:
+    from services.settings import get_settings
+
+    # beat keeps its schedule file there (services.jobs.queue.celery_config)
+    get_settings().ensure_home()
     cmd = worker_command(args.queues, args.concurrency, args.beat, args.loglevel)
     if args.library:
         if not Path(args.library).is_dir():
@@ -145,8 +153,7 @@ def start_local_workers(settings: Any, n: int, library: str | None = None) -> tu
     """A local worker pool of ``n`` processes on both queues; its log goes to ``$POSETRELLIS_HOME/logs``.
 
     With ``library``, the pool loads it once before forking (its processes share the mapping)."""
-    cmd = worker_command("frames,trajectory", n, beat=False, loglevel="INFO")
-    cmd += ["-n", f"local{os.getpid()}@%h"]
+    cmd = worker_command("frames,trajectory", n, beat=False, loglevel="INFO", prefix="local")
     logs = Path(settings.home) / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     log = logs / f"worker-{os.getpid()}.log"

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import socket
+import uuid
 from typing import Any
 
 from celery import Celery
@@ -27,7 +30,8 @@ def celery_config(settings: Settings) -> dict[str, Any]:
     no result backend (state lives in the database), routes by queue."""
     options: dict[str, Any] = {}
     if settings.broker_url.startswith("redis"):
-        # unacknowledged messages of a worker that died come back after this long
+        # unacknowledged messages of a worker that died come back after this long; the workers' liveness
+        # (services.jobs.recovery) re-sends what a dead worker held much sooner
         options["visibility_timeout"] = max(60, int(settings.stall_seconds * 4))
     if settings.broker_url.startswith("sqla+sqlite"):
         # passed to SQLAlchemy's create_engine by kombu: wait for SQLite's write lock instead of failing
@@ -57,6 +61,8 @@ def celery_config(settings: Settings) -> dict[str, Any]:
         "beat_schedule": {
             "reconcile": {"task": RECONCILE_TASK, "schedule": max(5.0, settings.stall_seconds / 4)},
         },
+        # beat's state beside the rest of the deployment's, not in the directory the worker started in
+        "beat_schedule_filename": str(settings.home / "celerybeat-schedule"),
         "worker_hijack_root_logger": False,
         "worker_send_task_events": False,
         "enable_utc": True,
@@ -68,3 +74,12 @@ def client(settings: Settings) -> Celery:
     app = Celery("posetrellis-client")
     app.conf.update(celery_config(settings))
     return app
+
+
+def unique_node_name(prefix: str = "posetrellis") -> str:
+    """A Celery node name (``-n``) no other worker has, now or later: ``PREFIX-HOSTNAME-PID-RANDOM@HOSTNAME``.
+
+    The name is what the ``workers`` table and the chunks a worker holds are keyed by, so a restarted
+    worker must not take over its predecessor's name (and with it the work that predecessor lost)."""
+    host = socket.gethostname()
+    return f"{prefix}-{host}-{os.getpid()}-{uuid.uuid4().hex[:8]}@{host}"

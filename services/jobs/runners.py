@@ -11,7 +11,7 @@ import os
 import socket
 import time
 from collections import OrderedDict
-from datetime import UTC
+from datetime import UTC, timedelta
 from pathlib import Path
 
 from sqlalchemy.orm import Session
@@ -76,15 +76,18 @@ def _config(job: Job) -> PipelineConfig:
         raise JobFailed(f"the job's stored configuration is not valid here: {exc}") from exc
 
 
-def run_detect(settings: Settings, job_id: int, chunk: int) -> bool:
-    """Stage 1 for one chunk. Returns True when this call completed the job's last chunk
-    (the caller then enqueues the trajectory task), False otherwise (also for duplicates).
+def run_detect(
+    settings: Settings, job_id: int, chunk: int, node: str | None = None, task_id: str | None = None
+) -> bool:
+    """Stage 1 for one chunk, held by the delivery ``task_id`` on the worker ``node`` while it runs.
+    Returns True when this call completed the job's last chunk (the caller then enqueues the trajectory
+    task), False otherwise (also for duplicates: a chunk done, or held by another delivery on a live worker).
 
     Two short transactions (start, then store and finish) rather than one around the compute, which
     takes seconds and must not hold locks or a connection meanwhile."""
     url = settings.database_url
     with transaction(url) as s:
-        row = repo.start_chunk(s, job_id, chunk, worker_name())
+        row = repo.start_chunk(s, job_id, chunk, worker_name(), node, task_id, _dead_after(settings))
         if row is None:
             return False
         found = _job_for_task(s, job_id)
@@ -110,6 +113,10 @@ def run_detect(settings: Settings, job_id: int, chunk: int) -> bool:
         return repo.finish_chunk(s, job_id, chunk, seconds)
 
 
+def _dead_after(settings: Settings) -> timedelta:
+    return timedelta(seconds=settings.worker_dead_seconds)
+
+
 def _library(config: PipelineConfig) -> Library:
     """The job's library, refused when its content is not the one the job was configured with."""
     if config.library is None:
@@ -126,13 +133,16 @@ def _library(config: PipelineConfig) -> Library:
     return library
 
 
-def run_trajectory(settings: Settings, job_id: int) -> None:
+def run_trajectory(settings: Settings, job_id: int, node: str | None = None, task_id: str | None = None) -> None:
     """Stage 2: in frame order, committing answers with a checkpoint of the stage every few frames,
-    so that a redelivered task resumes from the last checkpoint; finishes the job."""
+    so that a redelivered task resumes from the last checkpoint; finishes the job. Held by the delivery
+    ``task_id`` on the worker ``node`` while it runs (another delivery meanwhile does nothing)."""
     url = settings.database_url
     with transaction(url) as s:
         found = _job_for_task(s, job_id)
         if found is None or found[0].stage != "trajectory":
+            return
+        if not repo.claim_trajectory(s, job_id, node, task_id, _dead_after(settings)):
             return
         job, seq_rec = found
         config = _config(job)
@@ -140,7 +150,6 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
         indices = repo.observation_indices(s, job_id)
         state, done = repo.trajectory_checkpoint(job)
         started = job.started_at
-        repo.touch_trajectory(s, job_id)
     seq = _open(path)
     missing = sorted(set(seq.indices) - set(indices))
     if missing:

@@ -128,10 +128,10 @@ def wait(
         if status["status"] in ("done", "failed"):
             return status
         now = time.monotonic()
-        if now - last_reconcile > max(1.0, settings.stall_seconds / 4):
+        if now - last_reconcile > settings.heartbeat_seconds:
             try:
                 with transaction(settings.database_url) as s:
-                    reconcile(s, app, settings.stall_seconds)
+                    reconcile(s, app, settings.stall_seconds, settings.worker_dead_seconds)
             except OperationalError:
                 dispose_engines()
             last_reconcile = now

@@ -59,14 +59,25 @@ def _drop_after_commit(session: Session, *_: Any) -> None:
     session.info.pop(_AFTER_COMMIT, None)
 
 
+def _factory(engine: Engine) -> sessionmaker[Session]:
+    factory = sessionmaker(bind=engine, expire_on_commit=False)
+    event.listen(factory, "after_commit", _run_after_commit)
+    event.listen(factory, "after_rollback", _drop_after_commit)
+    return factory
+
+
 def session_factory(url: str) -> sessionmaker[Session]:
     """One session factory per URL per process; its sessions run :func:`after_commit` callbacks."""
     factory = _FACTORIES.get(url)
     if factory is None:
-        factory = _FACTORIES[url] = sessionmaker(bind=engine_for(url), expire_on_commit=False)
-        event.listen(factory, "after_commit", _run_after_commit)
-        event.listen(factory, "after_rollback", _drop_after_commit)
+        factory = _FACTORIES[url] = _factory(engine_for(url))
     return factory
+
+
+def private_session_factory(url: str) -> sessionmaker[Session]:
+    """A session factory on an engine of its own, which :func:`dispose_engines` never touches: for a
+    thread of a process that forks (a worker's heartbeat), whose children dispose the shared engines."""
+    return _factory(make_engine(url))
 
 
 def after_commit(session: Session, fn: Callable[[], None]) -> None:

@@ -114,6 +114,10 @@ class Job(Base):
     checkpoint_frames: Mapped[int | None] = mapped_column(Integer, nullable=True)
     """Frames behind the stored checkpoint (``frames_tracked`` is the progress: frames with committed
     answers; null in jobs from before the temporal stage, whose checkpoint is at ``frames_tracked``)."""
+    trajectory_node: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    """The worker (its unique Celery node name, a ``workers`` row) running the trajectory stage now."""
+    trajectory_task: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    """The Celery task id of that delivery: another delivery finds the stage held and does nothing."""
 
 
 class JobChunk(Base):
@@ -126,13 +130,33 @@ class JobChunk(Base):
     first_index: Mapped[int] = mapped_column(Integer)
     last_index: Mapped[int] = mapped_column(Integer)
     status: Mapped[str] = mapped_column(String(20), default="pending")
-    """pending, queued, done or failed."""
+    """pending, queued, running (held by ``node``), done or failed."""
     attempts: Mapped[int] = mapped_column(Integer, default=0)
     enqueued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     worker: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    """``host:pid`` of the process that ran (or runs) the chunk."""
     seconds: Mapped[float | None] = mapped_column(Float, nullable=True)
+    node: Mapped[str | None] = mapped_column(String(200), nullable=True)
+    """The worker holding the chunk while it runs (its unique Celery node name, a ``workers`` row)."""
+    task_id: Mapped[str | None] = mapped_column(String(64), nullable=True)
+    """The Celery task id of the delivery holding it: another delivery finds it held and does nothing."""
+
+
+class Worker(Base):
+    """A running worker's liveness: each ``posetrellis worker`` (Celery node) writes ``last_seen`` every
+    ``POSETRELLIS_HEARTBEAT_SECONDS``; work held by a node silent for ``POSETRELLIS_WORKER_DEAD_SECONDS``
+    is sent again (:mod:`services.jobs.recovery`)."""
+
+    __tablename__ = "workers"
+
+    name: Mapped[str] = mapped_column(String(200), primary_key=True)
+    host: Mapped[str] = mapped_column(String(200))
+    pid: Mapped[int] = mapped_column(Integer)
+    queues: Mapped[str] = mapped_column(String(200))
+    started_at: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow)
+    last_seen: Mapped[datetime] = mapped_column(DateTime(timezone=True), default=utcnow, index=True)
 
 
 class FrameObservationRow(Base):

@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from sqlalchemy import func, select, update
+from sqlalchemy import ColumnElement, and_, delete, false, func, or_, select, update
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.orm import Session
 
@@ -26,6 +26,7 @@ from services.persistence.models import (
     SequenceRecord,
     Submission,
     User,
+    Worker,
     utcnow,
 )
 from services.persistence.storage import StoredSequence
@@ -180,18 +181,52 @@ def mark_chunks_queued(session: Session, job_id: int, chunk_ids: Iterable[int], 
     )
 
 
-def start_chunk(session: Session, job_id: int, chunk: int, worker: str) -> JobChunk | None:
-    """Record that a worker started a chunk; None if the chunk is already done (a duplicate delivery)."""
-    row = session.get(JobChunk, (job_id, chunk))
-    if row is None or row.status == "done":
+def _alive(node: Any, cutoff: datetime) -> ColumnElement[bool]:
+    """Whether the worker named by ``node`` (a column) has beaten since ``cutoff``."""
+    return select(Worker.name).where(Worker.name == node, Worker.last_seen >= cutoff).exists()
+
+
+def start_chunk(
+    session: Session,
+    job_id: int,
+    chunk: int,
+    worker: str,
+    node: str | None = None,
+    task_id: str | None = None,
+    dead_after: timedelta = timedelta(seconds=15),
+) -> JobChunk | None:
+    """Claim a chunk for a delivery (``task_id``) on a worker (``node``); None if the chunk is done, failed,
+    or held by another delivery on a worker that has beaten within ``dead_after`` (a duplicate message:
+    the chunk is computed once at a time). The same delivery again (a pool process killed, the message
+    requeued) takes it back. One conditional update, so two deliveries cannot both claim it."""
+    now = utcnow()
+    held = and_(JobChunk.status == "running", JobChunk.node.is_not(None), _alive(JobChunk.node, now - dead_after))
+    same = JobChunk.task_id == task_id if task_id is not None else false()
+    res = session.execute(
+        update(JobChunk)
+        .where(
+            JobChunk.job_id == job_id,
+            JobChunk.chunk == chunk,
+            JobChunk.status.in_(("pending", "queued", "running")),
+            or_(~held, same),
+        )
+        .values(
+            status="running",
+            attempts=JobChunk.attempts + 1,
+            started_at=now,
+            worker=worker,
+            node=node,
+            task_id=task_id,
+        )
+        .execution_options(synchronize_session=False)
+    )
+    if getattr(res, "rowcount", 0) != 1:
         return None
-    row.attempts += 1
-    row.started_at = utcnow()
-    row.worker = worker
+    row = session.get(JobChunk, (job_id, chunk), populate_existing=True)
     job = session.get(Job, job_id)
     if job is not None and job.status == "queued":
         job.status = "running"
-        job.started_at = job.started_at or utcnow()
+        job.started_at = job.started_at or now
     return row
 
 
@@ -236,33 +271,97 @@ def fail_job(session: Session, job_id: int, reason: str) -> None:
     )
 
 
-def stale_work(session: Session, stall: timedelta) -> tuple[list[tuple[int, int]], list[int]]:
-    """Work whose messages may be lost: chunks queued or started longer than ``stall`` ago and not done, and
-    jobs in the trajectory stage with no heartbeat for ``stall``."""
-    cutoff = utcnow() - stall
-    chunks = [
-        (r.job_id, r.chunk)
-        for r in session.scalars(
-            select(JobChunk)
-            .join(Job, Job.id == JobChunk.job_id)
-            .where(
-                Job.status.in_(("queued", "running")),
-                JobChunk.status.in_(("pending", "queued")),
-                func.coalesce(JobChunk.enqueued_at, Job.created_at) < cutoff,
-            )
-            .order_by(JobChunk.job_id, JobChunk.chunk)
-        )
-    ]
-    jobs = list(
-        session.scalars(
-            select(Job.id).where(
-                Job.status.in_(("queued", "running")),
-                Job.stage == "trajectory",
-                func.coalesce(Job.heartbeat_at, Job.trajectory_enqueued_at, Job.created_at) < cutoff,
-            )
-        )
+def take_lost_work(
+    session: Session, stall: timedelta, dead_after: timedelta
+) -> tuple[list[tuple[int, int]], list[int]]:
+    """Work to send again, marked queued and held by nobody (one conditional update each, so that two
+    reconcilers at once take it once): chunks held by a worker silent for ``dead_after`` (a worker killed
+    whole); chunks queued and started by nobody for ``stall`` (messages a broker restart lost); and the
+    same two cases for jobs in the trajectory stage. Work held by a live worker is never taken, however
+    long it runs. A running chunk or stage that names no worker (an older release) counts as lost after
+    ``stall``. Returns ``(job, chunk)`` pairs and job ids, in order."""
+    now = utcnow()
+    stall_cut, dead_cut = now - stall, now - dead_after
+    active = select(Job.id).where(Job.status.in_(("queued", "running")))
+    created = select(Job.created_at).where(Job.id == JobChunk.job_id).scalar_subquery()
+    chunk_lost = or_(
+        and_(JobChunk.status.in_(("pending", "queued")), func.coalesce(JobChunk.enqueued_at, created) < stall_cut),
+        and_(
+            JobChunk.status == "running",
+            JobChunk.started_at < dead_cut,
+            or_(
+                and_(JobChunk.node.is_not(None), ~_alive(JobChunk.node, dead_cut)),
+                and_(JobChunk.node.is_(None), JobChunk.started_at < stall_cut),
+            ),
+        ),
     )
-    return chunks, jobs
+    chunks = session.execute(
+        update(JobChunk)
+        .where(JobChunk.job_id.in_(active), chunk_lost)
+        .values(status="queued", enqueued_at=now, node=None, task_id=None)
+        .returning(JobChunk.job_id, JobChunk.chunk)
+        .execution_options(synchronize_session=False)
+    ).all()
+    last = func.coalesce(Job.heartbeat_at, Job.trajectory_enqueued_at, Job.created_at)
+    jobs = session.scalars(
+        update(Job)
+        .where(
+            Job.status.in_(("queued", "running")),
+            Job.stage == "trajectory",
+            or_(
+                and_(Job.trajectory_node.is_not(None), ~_alive(Job.trajectory_node, dead_cut), last < dead_cut),
+                and_(Job.trajectory_node.is_(None), last < stall_cut),
+            ),
+        )
+        .values(trajectory_node=None, trajectory_task=None, heartbeat_at=now)
+        .returning(Job.id)
+        .execution_options(synchronize_session=False)
+    ).all()
+    return sorted((int(j), int(c)) for j, c in chunks), sorted(int(j) for j in jobs)
+
+
+def claim_trajectory(
+    session: Session, job_id: int, node: str | None, task_id: str | None, dead_after: timedelta = timedelta(seconds=15)
+) -> bool:
+    """Claim a job's trajectory stage for a delivery, as :func:`start_chunk` claims a chunk: False when the job
+    is not in that stage or another delivery on a live worker holds it."""
+    now = utcnow()
+    held = and_(Job.trajectory_node.is_not(None), _alive(Job.trajectory_node, now - dead_after))
+    same = Job.trajectory_task == task_id if task_id is not None else false()
+    res = session.execute(
+        update(Job)
+        .where(Job.id == job_id, Job.stage == "trajectory", Job.status.in_(("queued", "running")), or_(~held, same))
+        .values(trajectory_node=node, trajectory_task=task_id, heartbeat_at=now)
+        .execution_options(synchronize_session=False)
+    )
+    return getattr(res, "rowcount", 0) == 1
+
+
+# -- worker liveness --------------------------------------------------------------------------------
+def heartbeat(session: Session, name: str, host: str, pid: int, queues: str) -> None:
+    """Record that a worker is alive now (its row is created on the first beat)."""
+    now = utcnow()
+    res = session.execute(update(Worker).where(Worker.name == name).values(last_seen=now))
+    if getattr(res, "rowcount", 0) != 1:
+        row = {"name": name, "host": host, "pid": pid, "queues": queues, "started_at": now, "last_seen": now}
+        upsert(session, Worker, [row], ["name"])
+
+
+def forget_worker(session: Session, name: str) -> None:
+    """A worker that stops cleanly removes its row (what it held is then lost at once, not after a wait)."""
+    session.execute(delete(Worker).where(Worker.name == name))
+
+
+def forget_silent_workers(session: Session, older_than: timedelta) -> int:
+    """Remove the rows of workers silent for ``older_than`` (killed, never stopped cleanly)."""
+    res = session.execute(delete(Worker).where(Worker.last_seen < utcnow() - older_than))
+    return int(getattr(res, "rowcount", 0) or 0)
+
+
+def live_workers(session: Session, dead_after: timedelta) -> list[Worker]:
+    """Workers that have beaten within ``dead_after``, by name."""
+    cutoff = utcnow() - dead_after
+    return list(session.scalars(select(Worker).where(Worker.last_seen >= cutoff).order_by(Worker.name)))
 
 
 def touch_trajectory(session: Session, job_id: int, frames_tracked: int | None = None) -> None:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import socket
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -62,6 +64,8 @@ class Deployment:
             POSETRELLIS_DATABASE_URL=self.settings.database_url,
             POSETRELLIS_BROKER_URL=self.settings.broker_url,
             POSETRELLIS_STALL_SECONDS=str(self.settings.stall_seconds),
+            POSETRELLIS_HEARTBEAT_SECONDS=str(self.settings.heartbeat_seconds),
+            POSETRELLIS_WORKER_DEAD_SECONDS=str(self.settings.worker_dead_seconds),
             POSETRELLIS_TASK_RETRIES=str(self.settings.task_retries),
             PYTHONWARNINGS="ignore",
         )
@@ -203,8 +207,8 @@ def direct(scene: Path) -> dict[str, Any]:
         return run_direct(seq, cheap_config())
 
 
-@pytest.fixture
-def redis_pg(tmp_path: Path):
+@contextlib.contextmanager
+def redis_pg_deployment(tmp_path: Path, **settings: Any) -> Iterator[Deployment]:
     """Redis (database 9, flushed) and a fresh PostgreSQL database, with a Deployment on them."""
     require_redis()
     import redis
@@ -212,13 +216,20 @@ def redis_pg(tmp_path: Path):
     url = REDIS_URL.rstrip("/") + "/9"
     redis.Redis.from_url(url).flushdb()
     with fresh_pg_database() as db:
-        settings = Settings(home=tmp_path / "home", database_url=db, broker_url=url, stall_seconds=4.0, task_retries=30)
-        settings.ensure_home()
+        settings = {"stall_seconds": 4.0, "task_retries": 30, **settings}
+        s = Settings(home=tmp_path / "home", database_url=db, broker_url=url, **settings)
+        s.ensure_home()
         (tmp_path / "logs").mkdir()
-        dep = Deployment(settings, tmp_path / "logs")
+        dep = Deployment(s, tmp_path / "logs")
         try:
             yield dep
         finally:
             dep.stop()
             dispose_engines()
             redis.Redis.from_url(url).flushdb()
+
+
+@pytest.fixture
+def redis_pg(tmp_path: Path) -> Iterator[Deployment]:
+    with redis_pg_deployment(tmp_path) as dep:
+        yield dep

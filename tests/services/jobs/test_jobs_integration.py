@@ -22,7 +22,7 @@ from services.pipeline.config import job_config
 from services.pipeline.run import run_direct
 from tests.helpers.scenes import write_scene
 from tests.helpers.servers import restart_postgres, restart_redis
-from tests.services.jobs.conftest import FRAMES, REPO, cheap_config, comparable
+from tests.services.jobs.conftest import FRAMES, REPO, cheap_config, comparable, redis_pg_deployment
 
 pytestmark = pytest.mark.integration
 
@@ -102,6 +102,34 @@ def test_a_worker_killed_mid_task_loses_nothing(redis_pg, scene, direct):
     killed = next(c for c in redis_pg.chunks(job_id) if c.chunk == victim[0])
     assert killed.status == "done" and killed.attempts >= 2
     assert comparable(redis_pg.result(job_id)) == comparable(direct)
+
+
+def test_a_worker_killed_whole_is_replaced_without_waiting_for_the_broker(tmp_path, scene, direct):
+    """A worker (main process and pool) SIGKILLed while it holds a chunk; a new worker starts. There is no
+    beat, the test does not reconcile, and the stall time and Redis's visibility timeout are far beyond the
+    test's timeout: only the workers' liveness (the new worker sees the old one silent) can send the chunk
+    again. The result is the undisturbed one."""
+    with redis_pg_deployment(tmp_path, stall_seconds=600.0, heartbeat_seconds=1.0, worker_dead_seconds=4.0) as dep:
+        first = dep.start_worker()
+        job_id = dep.submit(scene, cheap_config())
+        held = None
+        deadline = time.monotonic() + 60
+        while held is None and time.monotonic() < deadline:
+            held = next((c.chunk for c in dep.chunks(job_id) if c.status == "running" and c.node), None)
+            time.sleep(0.02)
+        assert held is not None, "no chunk was seen running"
+        os.killpg(first.pid, signal.SIGKILL)  # the whole worker: main process and its pool
+        first.wait()
+        killed_at = time.monotonic()
+        dep.start_worker()
+        status = dep.poll(job_id, timeout=150)
+        recovered = time.monotonic() - killed_at
+        assert status["status"] == "done", status["error"]
+        assert comparable(dep.result(job_id)) == comparable(direct)
+        chunk = next(c for c in dep.chunks(job_id) if c.chunk == held)
+        assert chunk.status == "done" and chunk.attempts >= 2
+        assert chunk.node is not None and chunk.node.startswith("w1@")  # redone by the new worker
+        print(f"job finished {recovered:.1f} s after its worker was killed")
 
 
 def test_a_redis_restart_delays_but_does_not_break_a_job(redis_pg, scene, direct):

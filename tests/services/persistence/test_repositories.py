@@ -4,11 +4,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from sqlalchemy import select, text
+from sqlalchemy import select, text, update
 
 from services.persistence import repositories as repo
 from services.persistence.db import transaction
-from services.persistence.models import ApiToken, FrameResult, Job
+from services.persistence.models import ApiToken, FrameResult, Job, JobChunk, Worker, utcnow
 from services.persistence.schema import upgrade_database
 from services.persistence.storage import StoredSequence
 from services.pipeline.records import FrameObservation, PersonAnswer, Pose3D
@@ -194,14 +194,74 @@ def test_failing_a_job_keeps_the_reason_and_finished_jobs_stay_finished(db_url):
         assert (b.status, b.error, b.summary) == ("done", None, {"mean_error_cm": 1.0})
 
 
-def test_stale_work_finds_lost_messages(db_url):
+def test_lost_work_is_queued_chunks_nobody_started(db_url):
     with transaction(db_url) as s:
         job = make_job(s)
         repo.mark_chunks_queued(s, job.id, [0, 1])
+    hour, never = timedelta(seconds=3600), timedelta(seconds=-1)
     with transaction(db_url) as s:
-        assert repo.stale_work(s, timedelta(seconds=3600)) == ([], [])
-        chunks, jobs = repo.stale_work(s, timedelta(seconds=-1))
-        assert chunks == [(job.id, 0), (job.id, 1)] and jobs == []
+        assert repo.take_lost_work(s, hour, hour) == ([], [])
+        assert repo.take_lost_work(s, never, hour) == ([(job.id, 0), (job.id, 1)], [])
+    with transaction(db_url) as s:
+        # taken means queued again just now: a second reconciler does not send it too
+        assert repo.take_lost_work(s, timedelta(seconds=60), hour) == ([], [])
+
+
+def set_last_seen(s, name, seconds_ago):
+    s.execute(update(Worker).where(Worker.name == name).values(last_seen=utcnow() - timedelta(seconds=seconds_ago)))
+
+
+def test_a_chunk_held_by_a_live_worker_is_never_sent_again_and_one_held_by_a_dead_one_is(db_url):
+    dead_after, never = timedelta(seconds=15), timedelta(seconds=-1)
+    with transaction(db_url) as s:
+        job_id = make_job(s).id
+        repo.mark_chunks_queued(s, job_id, [0, 1])
+        repo.heartbeat(s, "a@host", "host", 11, "frames")
+        repo.heartbeat(s, "b@host", "host", 12, "frames")
+    with transaction(db_url) as s:
+        assert repo.start_chunk(s, job_id, 0, "host:21", "a@host", "task-0", dead_after) is not None
+        assert repo.start_chunk(s, job_id, 1, "host:22", "b@host", "task-1", dead_after) is not None
+        # started an hour ago: running long is no sign of loss
+        s.execute(update(JobChunk).values(started_at=utcnow() - timedelta(seconds=3600)))
+    with transaction(db_url) as s:
+        assert repo.take_lost_work(s, never, dead_after) == ([], [])
+        # a duplicate delivery finds the chunk held and does nothing; the same delivery again takes it back
+        assert repo.start_chunk(s, job_id, 0, "host:23", "b@host", "task-0b", dead_after) is None
+        assert repo.start_chunk(s, job_id, 0, "host:24", "a@host", "task-0", dead_after) is not None
+        s.execute(update(JobChunk).values(started_at=utcnow() - timedelta(seconds=3600)))
+        set_last_seen(s, "a@host", 16)  # a@host was killed whole
+    with transaction(db_url) as s:
+        assert repo.take_lost_work(s, timedelta(seconds=3600), dead_after) == ([(job_id, 0)], [])
+        assert repo.take_lost_work(s, timedelta(seconds=3600), dead_after) == ([], [])
+        row = s.get(JobChunk, (job_id, 0))
+        assert (row.status, row.node, row.task_id, row.attempts) == ("queued", None, None, 2)
+        assert [w.name for w in repo.live_workers(s, dead_after)] == ["b@host"]
+    with transaction(db_url) as s:
+        # the dead worker's message, redelivered late by the broker, finds the chunk held by the new delivery
+        assert repo.start_chunk(s, job_id, 0, "host:22", "b@host", "task-0c", dead_after) is not None
+        assert repo.start_chunk(s, job_id, 0, "host:22", "b@host", "task-0", dead_after) is None
+
+
+def test_a_trajectory_stage_is_held_like_a_chunk(db_url):
+    dead_after = timedelta(seconds=15)
+    with transaction(db_url) as s:
+        job_id = make_job(s, chunks=((0, 19),)).id
+        repo.heartbeat(s, "a@host", "host", 11, "trajectory")
+        assert repo.claim_trajectory(s, job_id, "a@host", "t1", dead_after) is False  # still in stage 1
+        s.execute(update(Job).where(Job.id == job_id).values(stage="trajectory"))
+        s.execute(update(JobChunk).values(status="done"))
+        assert repo.claim_trajectory(s, job_id, "a@host", "t1", dead_after) is True
+        assert repo.claim_trajectory(s, job_id, "b@host", "t2", dead_after) is False
+        s.execute(update(Job).values(heartbeat_at=utcnow() - timedelta(seconds=3600)))
+    with transaction(db_url) as s:
+        assert repo.take_lost_work(s, timedelta(seconds=-1), dead_after) == ([], [])
+        set_last_seen(s, "a@host", 20)
+    with transaction(db_url) as s:
+        assert repo.take_lost_work(s, timedelta(seconds=3600), dead_after) == ([], [job_id])
+        assert repo.claim_trajectory(s, job_id, "b@host", "t2", dead_after) is True
+        repo.forget_worker(s, "a@host")
+        assert repo.forget_silent_workers(s, timedelta(seconds=-1)) == 0
+        assert repo.live_workers(s, dead_after) == []
 
 
 def test_tokens_are_stored_hashed_and_resolve_to_their_user(db_url):
