@@ -65,7 +65,8 @@ _RETRY = {
 
 @app.task(name=DETECT_TASK, bind=True, **_RETRY)
 def detect_chunk(self: Task, job_id: int, chunk: int) -> int:
-    """Stage 1 of one chunk; the task that completes the last chunk enqueues the trajectory stage."""
+    """Stage 1 of one chunk; then the trajectory stage goes on with the frames done so far (sent by the task
+    that completes the last chunk, and by each whose earlier chunks are all done)."""
     if runners.run_detect(get_settings(), job_id, chunk, self.request.hostname, self.request.id):
         submit.enqueue_trajectory(app, job_id)
     return job_id

@@ -47,8 +47,9 @@ def register(sub: Any) -> None:
         "--chunk-size",
         type=int,
         default=None,
-        help="frames per per-frame task (part of the configuration: the background model warms up per chunk; "
-        "default 25)",
+        help="frames per per-frame task (part of the configuration and stored with the result: the background "
+        "model warms up per chunk); default about two chunks per local worker process, at most 25 (25 with "
+        "--workers 0)",
     )
     r.add_argument(
         "--library",
@@ -194,7 +195,7 @@ def _run(args: argparse.Namespace) -> int:
     from services.io.files import write_json
     from services.jobs import status as job_status
     from services.jobs import submit
-    from services.jobs.configure import resolve_config
+    from services.jobs.configure import pool_chunk_size, resolve_config
     from services.jobs.queue import client
     from services.persistence.db import transaction
     from services.persistence.schema import upgrade_database
@@ -203,21 +204,24 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.workers < 0:
         raise CliError(f"--workers must be 0 or more, got {args.workers}")
+    settings = get_settings()
+    settings.ensure_home()
+    upgrade_database(settings.database_url)
+    stored = store_sequence(args.sequence, settings.sequences_dir)
+    chunk_size = args.chunk_size
+    if chunk_size is None and args.workers > 0:
+        chunk_size = pool_chunk_size(stored.frame_count, args.workers)
     try:
         config = resolve_config(
             args.config,
             seed=args.seed,
-            chunk_size=args.chunk_size,
+            chunk_size=chunk_size,
             library=args.library,
             likelihoods=args.likelihoods,
             motion=args.motion,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    settings = get_settings()
-    settings.ensure_home()
-    upgrade_database(settings.database_url)
-    stored = store_sequence(args.sequence, settings.sequences_dir)
     app = client(settings)
     proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     started = time.perf_counter()

@@ -7,6 +7,7 @@ hash; a likelihoods fit) and calls it. The CLI and the API both come through her
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -61,3 +62,30 @@ def resolve_config(
     )
     config.check_available()
     return config
+
+
+DEFAULT_CHUNK_FRAMES = 25
+"""The chunk size of a job whose chunk size is not chosen (the API's and ``--workers 0``'s default)."""
+CHUNKS_PER_PROCESS = 2
+"""A job sized to a pool gets about this many chunks per process: one per process left the pool idle
+while the slowest chunk ran; more add the background model's warm-up to every chunk."""
+
+
+def pool_chunk_size(frames: int, processes: int, largest: int = DEFAULT_CHUNK_FRAMES, smallest: int = 5) -> int:
+    """Frames per chunk that keep a pool of ``processes`` busy on a sequence of ``frames`` frames.
+
+    About :data:`CHUNKS_PER_PROCESS` chunks per process, between ``smallest`` and ``largest`` frames. The
+    chunk size is part of the job's configuration (the background model warms up per chunk) and stored
+    with the result, so a job's result depends on the chunk size chosen here, not on the pool that ran it.
+
+    Raises
+    ------
+    ValueError
+        If ``frames`` is negative, ``processes`` is below 1 or ``smallest`` exceeds ``largest``.
+    """
+    if frames < 0 or processes < 1 or not 1 <= smallest <= largest:
+        raise ValueError(
+            f"need frames >= 0, processes >= 1 and 1 <= smallest <= largest, got frames={frames}, "
+            f"processes={processes}, smallest={smallest}, largest={largest}"
+        )
+    return max(smallest, min(largest, math.ceil(frames / (CHUNKS_PER_PROCESS * processes))))

@@ -80,8 +80,10 @@ def run_detect(
     settings: Settings, job_id: int, chunk: int, node: str | None = None, task_id: str | None = None
 ) -> bool:
     """Stage 1 for one chunk, held by the delivery ``task_id`` on the worker ``node`` while it runs.
-    Returns True when this call completed the job's last chunk (the caller then enqueues the trajectory
-    task), False otherwise (also for duplicates: a chunk done, or held by another delivery on a live worker).
+    Returns True when the trajectory task should be sent (after this commits): this call completed the
+    job's last chunk, or a chunk every earlier chunk of which is done (the trajectory stage, overlapping
+    stage 1, can go on with its frames); False otherwise (also for duplicates: a chunk done, or held by
+    another delivery on a live worker).
 
     Two short transactions (start, then store and finish) rather than one around the compute, which
     takes seconds and must not hold locks or a connection meanwhile."""
@@ -110,7 +112,9 @@ def run_detect(
     seconds = time.perf_counter() - start
     with transaction(url) as s:
         repo.upsert_observations(s, job_id, observations)
-        return repo.finish_chunk(s, job_id, chunk, seconds)
+        if repo.finish_chunk(s, job_id, chunk, seconds):
+            return True
+        return repo.earlier_chunks_done(s, job_id, chunk)
 
 
 def _dead_after(settings: Settings) -> timedelta:
@@ -133,62 +137,100 @@ def _library(config: PipelineConfig) -> Library:
     return library
 
 
+def _ready(session: Session, job_id: int, all_indices: list[int]) -> tuple[list[int], bool]:
+    """The frames the trajectory stage can take now: the longest run from the first frame whose stage-1
+    records are stored (in frame order), and whether stage 1 is over (every chunk done)."""
+    stored = set(repo.observation_indices(session, job_id))
+    job = repo.get_job(session, job_id)
+    complete = job is not None and job.stage == "trajectory"
+    if complete:
+        missing = sorted(set(all_indices) - stored)
+        if missing:
+            raise JobFailed(f"stage 1 left frames without observations: {missing[:10]}")
+    ready = []
+    for i in all_indices:
+        if i not in stored:
+            break
+        ready.append(i)
+    return ready, complete
+
+
 def run_trajectory(settings: Settings, job_id: int, node: str | None = None, task_id: str | None = None) -> None:
-    """Stage 2: in frame order, committing answers with a checkpoint of the stage every few frames,
-    so that a redelivered task resumes from the last checkpoint; finishes the job. Held by the delivery
-    ``task_id`` on the worker ``node`` while it runs (another delivery meanwhile does nothing)."""
+    """Stage 2, in frame order, on the frames stage 1 has finished so far: it starts with the first chunk
+    and goes on as chunks finish (each chunk that extends the finished run from the first frame sends the
+    task again), overlapping stage 1. Answers are committed with a checkpoint of the stage every few
+    frames, and whenever the task runs out of frames, so that a redelivered task (or the next one)
+    resumes from the last checkpoint; the task that reaches the last frame finishes the job. Held by
+    the delivery ``task_id`` on the worker ``node`` while it runs (another delivery meanwhile does
+    nothing; one that arrives as it stops is caught by the check under the job's lock below)."""
     url = settings.database_url
     with transaction(url) as s:
         found = _job_for_task(s, job_id)
-        if found is None or found[0].stage != "trajectory":
+        if found is None or found[0].stage not in ("detect", "trajectory"):
             return
         if not repo.claim_trajectory(s, job_id, node, task_id, _dead_after(settings)):
             return
         job, seq_rec = found
         config = _config(job)
         path = seq_rec.storage_path
-        indices = repo.observation_indices(s, job_id)
         state, done = repo.trajectory_checkpoint(job)
         started = job.started_at
+        spent = float((job.timings or {}).get("trajectory_seconds") or 0.0)
     seq = _open(path)
-    missing = sorted(set(seq.indices) - set(indices))
-    if missing:
-        raise JobFailed(f"stage 1 left frames without observations: {missing[:10]}")
+    all_indices = [int(i) for i in seq.indices]
     gt = seq.groundtruth
     try:
         stage = stage_two(config, seq.rig, gt.people if gt is not None else None, state)
     except ValueError as exc:
         raise JobFailed(str(exc)) from exc
     start = time.perf_counter()
-    for k in range(done, len(indices), RESULT_BATCH_FRAMES):
-        batch = indices[k : k + RESULT_BATCH_FRAMES]
+    saved = done
+    k = done
+    with transaction(url) as s:
+        ready, complete = _ready(s, job_id, all_indices)
+    while True:
+        while k < len(ready):
+            batch = ready[k : k + RESULT_BATCH_FRAMES]
+            with transaction(url) as s:
+                observations = repo.observations(s, job_id, batch[0], batch[-1])
+            steps = [stage.step(obs) for obs in observations]
+            last = complete and k + len(batch) >= len(all_indices)
+            # on-line answers first, then the earlier frames' smoothed ones (a later row replaces an earlier one)
+            written = [a for st in steps for a in st.frame.answers] + [a for st in steps for a in st.smoothed]
+            if last:
+                written += list(stage.finish())
+            written = list({(a.frame_index, a.person_id): a for a in written}.values())
+            k += len(batch)
+            with transaction(url) as s:
+                repo.upsert_answers(s, job_id, written)
+                repo.upsert_evaluations(
+                    s, job_id, [st.frame.evaluation for st in steps if st.frame.evaluation is not None]
+                )
+                if not isinstance(stage, TemporalStage) or last or (k - saved) >= settings.trajectory_checkpoint_frames:
+                    repo.save_trajectory(s, job_id, stage.state, k)
+                    saved = k
+                else:
+                    repo.touch_trajectory(s, job_id, k)
+        if complete and k >= len(all_indices):
+            break
         with transaction(url) as s:
-            observations = repo.observations(s, job_id, batch[0], batch[-1])
-        steps = [stage.step(obs) for obs in observations]
-        last = k + len(batch) >= len(indices)
-        # on-line answers first, then the earlier frames' smoothed ones (a later row replaces an earlier one)
-        written = [a for st in steps for a in st.frame.answers] + [a for st in steps for a in st.smoothed]
-        if last:
-            written += list(stage.finish())
-        written = list({(a.frame_index, a.person_id): a for a in written}.values())
-        with transaction(url) as s:
-            repo.upsert_answers(s, job_id, written)
-            repo.upsert_evaluations(s, job_id, [st.frame.evaluation for st in steps if st.frame.evaluation is not None])
-            tracked = k + len(batch)
-            if (
-                not isinstance(stage, TemporalStage)
-                or last
-                or (tracked - done) % settings.trajectory_checkpoint_frames == 0
-            ):
-                repo.save_trajectory(s, job_id, stage.state, tracked)
-            else:
-                repo.touch_trajectory(s, job_id, tracked)
-    trajectory_seconds = time.perf_counter() - start
+            # let go first (the write takes the job's row lock, which a finishing chunk also takes), then
+            # look again: a chunk that finished meanwhile either is seen here or sends the task afresh
+            repo.release_trajectory(s, job_id, task_id)
+            ready, complete = _ready(s, job_id, all_indices)
+            if len(ready) > k or (complete and k >= len(all_indices)):
+                repo.claim_trajectory(s, job_id, node, task_id, _dead_after(settings))
+                continue
+            if saved != k:
+                repo.save_trajectory(s, job_id, stage.state, k)
+            repo.record_timing(s, job_id, "trajectory_seconds", spent + time.perf_counter() - start)
+            return
+    trajectory_seconds = spent + time.perf_counter() - start
     with transaction(url) as s:
         answers = repo.answers(s, job_id)
         compute = repo.observation_seconds(s, job_id) + sum(a.seconds for a in answers)
         chunk_seconds = sum(c.seconds or 0.0 for c in repo.chunks_of(s, job_id))
-        summary = summary_of(answers, repo.evaluations(s, job_id), len(indices), compute)
+        summary = summary_of(answers, repo.evaluations(s, job_id), len(all_indices), compute)
         wall = None
         if started is not None:
             # SQLite returns naive datetimes (stored as UTC)

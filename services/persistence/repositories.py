@@ -254,7 +254,7 @@ def finish_chunk(session: Session, job_id: int, chunk: int, seconds: float) -> b
     res = session.execute(
         update(Job)
         .where(Job.id == job_id, Job.stage == "detect", Job.status.in_(("queued", "running")))
-        .values(stage="trajectory", trajectory_enqueued_at=utcnow())
+        .values(stage="trajectory", trajectory_enqueued_at=utcnow(), heartbeat_at=utcnow())
     )
     return getattr(res, "rowcount", 0) == 1
 
@@ -307,10 +307,15 @@ def take_lost_work(
         update(Job)
         .where(
             Job.status.in_(("queued", "running")),
-            Job.stage == "trajectory",
             or_(
-                and_(Job.trajectory_node.is_not(None), ~_alive(Job.trajectory_node, dead_cut), last < dead_cut),
-                and_(Job.trajectory_node.is_(None), last < stall_cut),
+                and_(
+                    Job.stage.in_(("detect", "trajectory")),
+                    Job.trajectory_node.is_not(None),
+                    ~_alive(Job.trajectory_node, dead_cut),
+                    last < dead_cut,
+                ),
+                # during stage 1 an idle trajectory stage is waiting for chunks, not lost
+                and_(Job.stage == "trajectory", Job.trajectory_node.is_(None), last < stall_cut),
             ),
         )
         .values(trajectory_node=None, trajectory_task=None, heartbeat_at=now)
@@ -324,17 +329,45 @@ def claim_trajectory(
     session: Session, job_id: int, node: str | None, task_id: str | None, dead_after: timedelta = timedelta(seconds=15)
 ) -> bool:
     """Claim a job's trajectory stage for a delivery, as :func:`start_chunk` claims a chunk: False when the job
-    is not in that stage or another delivery on a live worker holds it."""
+    is finished or another delivery on a live worker holds it. The stage may run while stage 1 still
+    does (on the frames whose chunks are done, in order)."""
     now = utcnow()
     held = and_(Job.trajectory_node.is_not(None), _alive(Job.trajectory_node, now - dead_after))
     same = Job.trajectory_task == task_id if task_id is not None else false()
     res = session.execute(
         update(Job)
-        .where(Job.id == job_id, Job.stage == "trajectory", Job.status.in_(("queued", "running")), or_(~held, same))
+        .where(
+            Job.id == job_id,
+            Job.stage.in_(("detect", "trajectory")),
+            Job.status.in_(("queued", "running")),
+            or_(~held, same),
+        )
         .values(trajectory_node=node, trajectory_task=task_id, heartbeat_at=now)
         .execution_options(synchronize_session=False)
     )
     return getattr(res, "rowcount", 0) == 1
+
+
+def release_trajectory(session: Session, job_id: int, task_id: str | None) -> None:
+    """The delivery ``task_id`` stops holding the job's trajectory stage (it has run out of frames for now)."""
+    mine = Job.trajectory_task == task_id if task_id is not None else Job.trajectory_task.is_(None)
+    session.execute(
+        update(Job)
+        .where(Job.id == job_id, mine)
+        .values(trajectory_node=None, trajectory_task=None)
+        .execution_options(synchronize_session=False)
+    )
+
+
+def earlier_chunks_done(session: Session, job_id: int, chunk: int) -> bool:
+    """Whether every chunk before ``chunk`` is done: then ``chunk`` finishing extends the frames the
+    trajectory stage can go on with."""
+    left = session.scalar(
+        select(func.count())
+        .select_from(JobChunk)
+        .where(JobChunk.job_id == job_id, JobChunk.chunk < chunk, JobChunk.status != "done")
+    )
+    return not left
 
 
 # -- worker liveness --------------------------------------------------------------------------------
@@ -362,6 +395,13 @@ def live_workers(session: Session, dead_after: timedelta) -> list[Worker]:
     """Workers that have beaten within ``dead_after``, by name."""
     cutoff = utcnow() - dead_after
     return list(session.scalars(select(Worker).where(Worker.last_seen >= cutoff).order_by(Worker.name)))
+
+
+def record_timing(session: Session, job_id: int, name: str, seconds: float) -> None:
+    """Set one entry of a job's ``timings`` (the trajectory stage's time so far, across its tasks)."""
+    job = session.get(Job, job_id)
+    if job is not None:
+        job.timings = {**(job.timings or {}), name: float(seconds)}
 
 
 def touch_trajectory(session: Session, job_id: int, frames_tracked: int | None = None) -> None:

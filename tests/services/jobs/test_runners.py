@@ -1,0 +1,69 @@
+"""The stage runners called directly (as the tasks call them), on SQLite: the trajectory stage overlaps
+stage 1, going on with the frames whose chunks are done, and gives the result of the undisturbed run."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from services.io.sequence import open_sequence
+from services.jobs import runners
+from services.jobs.configure import library_ref
+from services.pipeline.config import job_config
+from services.pipeline.run import run_direct
+from services.settings import Settings
+from tests.helpers.scenes import write_scene
+from tests.services.jobs.conftest import Deployment, comparable
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return write_scene(tmp_path_factory.mktemp("scene") / "seq", n_frames=12, people=1, seed=5)
+
+
+@pytest.mark.parametrize("name", ["single", "s-det-pred"])
+def test_the_trajectory_stage_goes_on_as_chunks_finish(tmp_path, scene, name, request):
+    overrides = {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}
+    library = None
+    if name != "single":
+        library = request.getfixturevalue("tiny_library_path")
+        overrides |= {"verify": {"max_hypotheses": 40}, "temporal": {"window": 6, "n_best": 50, "predictions": 20}}
+    config = job_config(name, overrides, chunk_size=4, library=None if library is None else library_ref(library))
+    with open_sequence(scene) as seq:
+        if library is None:
+            reference = run_direct(seq, config)
+        else:
+            from services.hypotheses import load_library
+
+            reference = run_direct(seq, config, library=load_library(library))
+    home = tmp_path / "home"
+    settings = Settings(home=home, trajectory_checkpoint_frames=5)
+    settings.ensure_home()
+    dep = Deployment(settings, tmp_path)
+    job_id = dep.submit(scene, config)  # sends to the SQLite broker, which nobody consumes here
+    # chunk 0 finishes first: the trajectory stage takes its 4 frames and stops, holding nothing
+    assert runners.run_detect(settings, job_id, 0, "n@h", "d0") is True
+    runners.run_trajectory(settings, job_id, "n@h", "t0")
+    job = dep.job(job_id)
+    assert (job.stage, job.frames_tracked, job.trajectory_node, job.status) == ("detect", 4, None, "running")
+    # chunk 2 before chunk 1: nothing new for the trajectory stage in frame order
+    assert runners.run_detect(settings, job_id, 2, "n@h", "d2") is False
+    runners.run_trajectory(settings, job_id, "n@h", "t1")
+    assert dep.job(job_id).frames_tracked == 4
+    assert runners.run_detect(settings, job_id, 1, "n@h", "d1") is True  # the last chunk
+    runners.run_trajectory(settings, job_id, "n@h", "t2")
+    assert dep.job(job_id).status == "done"
+    assert comparable(dep.result(job_id)) == comparable(reference)
+
+
+def test_chunks_are_sized_to_the_pool():
+    from services.jobs.configure import pool_chunk_size
+
+    # the issue's 60-frame sequence on 2 cores: 4 chunks of 15 rather than 25, 25, 10
+    assert pool_chunk_size(60, 2) == 15
+    assert pool_chunk_size(40, 2) == 10
+    assert pool_chunk_size(200, 2) == 25  # long sequences keep the default
+    assert pool_chunk_size(6, 4) == 5  # never below the smallest
+    with pytest.raises(ValueError, match="processes >= 1"):
+        pool_chunk_size(60, 0)
