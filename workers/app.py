@@ -82,14 +82,26 @@ app.steps["worker"].add(Liveness)
 
 
 @worker_init.connect
-def _preload_library(**_: object) -> None:
-    # loaded (memory-mapped) once in the main process, before the pool forks: every pool process
-    # inherits the same mapping, and jobs naming this library find it in load_library's cache
-    path = os.environ.get("POSETRELLIS_LIBRARY")
-    if path:
-        from services.hypotheses import load_library
+def _warm_up(**_: object) -> None:
+    # loaded once in the main process, before the pool forks: every pool process inherits the library's
+    # mapping (jobs naming it find it in load_library's cache) and the unfinished jobs' voxel lookups and
+    # empty-scene seeds, instead of each process making them on its first task
+    from services.jobs.runners import warm_up
 
-        load_library(path)
+    library = os.environ.get("POSETRELLIS_LIBRARY")
+    try:
+        warmed = warm_up(get_settings(), library)
+    except Exception as exc:  # the database may be down or a job broken: the tasks will say so
+        log.warning("warm-up skipped: %s: %s", type(exc).__name__, exc)
+        if library:
+            from services.hypotheses import load_library
+
+            load_library(library)
+        return
+    finally:
+        dispose_engines()  # no connection of the main process goes to the pool processes
+    if warmed:
+        log.info("warmed up for jobs %s", warmed)
 
 
 @worker_process_init.connect

@@ -8,46 +8,35 @@ from __future__ import annotations
 import argparse
 import contextlib
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 from services.cli.errors import CliError
-from services.cli.options import counts
+from services.cli.options import counts, sequence_paths
 from services.cli.report import emit
 
 
 def register_bench(bsub: Any) -> None:
     p = bsub.add_parser(
         "scale",
-        help="job throughput with 1 and 2 worker processes, queue overhead, and a model of many workers",
+        help="a benchmark submission's throughput with 1 and 2 worker processes, queue overhead, a model of many",
         description=(
-            "Run the single-frame job on one sequence: directly (no queue), then through the job pipeline with each "
-            "number of local worker processes in --workers, and print triplets per second, parallel efficiency, "
-            "the queue's overhead per frame and per task, and the wall time the measured task times predict for "
-            "many workers (first-come first-served chunks, then the serial trajectory stage). Uses the configured "
-            "broker and database (POSETRELLIS_BROKER_URL / POSETRELLIS_DATABASE_URL), or the embedded default in a "
-            "temporary POSETRELLIS_HOME."
+            "Run a benchmark submission of --batch single-frame jobs (the sequences in --data, repeated as needed) "
+            "through the job pipeline with each number of local worker processes in --workers, and one sequence "
+            "directly (no queue); print triplets per second, parallel efficiency and occupancy (task compute over "
+            "wall time x processes), the queue's overhead per triplet and per task, and what the measured task "
+            "times predict for many workers: one job, and the submission with one trajectory worker and with one "
+            "trajectory queue consumer per sequence (and from how many workers on the single trajectory worker is "
+            "the limit). Uses the configured broker and database (POSETRELLIS_BROKER_URL / "
+            "POSETRELLIS_DATABASE_URL), or the embedded default in a temporary POSETRELLIS_HOME."
         ),
     )
-    p.add_argument("--data", required=True, help="a sequence, or a folder of sequences (the first is used)")
+    p.add_argument("--data", required=True, help="a sequence, or a folder of sequences")
     p.add_argument("--workers", default="1,2", help="comma-separated numbers of worker processes (default 1,2)")
     p.add_argument("--chunk-size", type=int, default=25)
     p.add_argument("--simulate", default="1,2,4,8,16,32,64", help="worker counts for the model")
-    p.add_argument("--batch", type=int, default=12, help="jobs in the modelled benchmark submission (default 12)")
+    p.add_argument("--batch", type=int, default=12, help="jobs in the benchmark submission (default 12)")
     p.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
     p.set_defaults(handler=_bench_scale)
-
-
-def pick_sequence(data: str) -> Path:
-    root = Path(data)
-    if not root.exists():
-        raise CliError(f"--data {data}: no such file or folder")
-    if root.is_file() or (root / "calibration.json").is_file():
-        return root
-    subs = sorted(p for p in root.iterdir() if (p / "calibration.json").is_file())
-    if not subs:
-        raise CliError(f"--data {data}: no sequence (a folder with calibration.json) in it")
-    return subs[0]
 
 
 @contextlib.contextmanager
@@ -67,9 +56,11 @@ def _bench_scale(args: argparse.Namespace) -> int:
 
     workers = counts(args.workers, "--workers")
     simulate = counts(args.simulate, "--simulate")
-    seq_path = pick_sequence(args.data)
+    if args.batch < 1 or args.chunk_size < 1:
+        raise CliError(f"--batch and --chunk-size must be at least 1, got {args.batch} and {args.chunk_size}")
+    seqs = sequence_paths(args.data)
     try:
-        report = bench_scale(seq_path, workers, simulate, _local_workers, chunk_size=args.chunk_size, batch=args.batch)
+        report = bench_scale(seqs, workers, simulate, _local_workers, chunk_size=args.chunk_size, batch=args.batch)
     except JobFailed as exc:
         raise CliError(str(exc)) from None
     return emit(report, args.json)

@@ -223,12 +223,13 @@ def _run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from None
     app = client(settings)
-    proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     started = time.perf_counter()
+    with transaction(settings.database_url) as s:
+        job_id = submit.create_job(s, submit.record_sequence(s, stored).id, config).id
+    # started once the job exists: the pool warms up for it (voxel lookup, empty scene) before forking
+    proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     try:
         with transaction(settings.database_url) as s:
-            rec = submit.record_sequence(s, stored)
-            job_id = submit.create_job(s, rec.id, config).id
             submit.enqueue(s, app, job_id)
         bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
 

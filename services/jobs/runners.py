@@ -7,6 +7,7 @@ re-sent after a broker restart) changes nothing.
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import time
@@ -247,6 +248,45 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
                 "predictions": prediction_counts(stage),
             },
         )
+
+
+def warm_up(settings: Settings, library: str | None = None, jobs: int = 8) -> list[int]:
+    """Load what the pool processes of a worker would each load on their first task, once, before the pool
+    forks (the processes then share it): the exemplar ``library`` and, for each unfinished job (up to
+    ``jobs``, oldest first), its library and its sequence's voxel lookup and empty-scene seeds
+    (:func:`services.preprocess.pipeline.prepare`). Sequences are opened and closed again here: open
+    video files must not be shared by forked processes. Returns the jobs warmed up for."""
+    from services.preprocess.pipeline import prepare
+
+    if library:
+        load_library(library)
+    with transaction(settings.database_url) as s:
+        todo = []
+        for job in repo.unfinished_jobs(s, jobs):
+            seq_rec = s.get(SequenceRecord, job.sequence_id)
+            if seq_rec is not None:
+                todo.append((job.id, dict(job.config), seq_rec.storage_path))
+    warmed = []
+    seen: set[str] = set()
+    for job_id, stored, path in todo:
+        try:
+            config = PipelineConfig.from_dict(stored)
+            key = json.dumps([path, config.preprocess.to_dict()], sort_keys=True)
+            if key in seen:
+                warmed.append(job_id)  # a benchmark submission: many jobs on one sequence
+                continue
+            seen.add(key)
+            if config.library is not None:
+                _library(config)
+            seq = load_sequence(path)
+            try:
+                prepare(seq.read_frame, seq.rig, seq.indices, config.preprocess, sequence_backgrounds(seq))
+            finally:
+                seq.close()
+        except (JobFailed, ValueError, OSError):
+            continue  # the job's own task will fail it with the reason
+        warmed.append(job_id)
+    return warmed
 
 
 def fail(settings: Settings, job_id: int, reason: str) -> None:

@@ -166,6 +166,12 @@ def list_jobs(session: Session, limit: int = 100, submission_id: int | None = No
     return list(session.scalars(q))
 
 
+def unfinished_jobs(session: Session, limit: int = 8) -> list[Job]:
+    """Jobs queued or running, oldest first."""
+    q = select(Job).where(Job.status.in_(("queued", "running"))).order_by(Job.id).limit(limit)
+    return list(session.scalars(q))
+
+
 def chunks_of(session: Session, job_id: int) -> list[JobChunk]:
     return list(session.scalars(select(JobChunk).where(JobChunk.job_id == job_id).order_by(JobChunk.chunk)))
 

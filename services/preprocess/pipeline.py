@@ -190,6 +190,20 @@ def empty_scene(
     return out
 
 
+def prepare(
+    read_frame: ReadFrame,
+    rig: Rig,
+    all_indices: Sequence[int],
+    config: PreprocessConfig,
+    backgrounds: Mapping[str, Sequence[NDArray]] | None = None,
+) -> None:
+    """Make what every chunk of a sequence needs first and this process memoises: the voxel lookup
+    (:func:`lookup_for`) and the empty-scene seeds (:func:`empty_scene`). A worker calls it before its
+    pool forks, so that the pool processes inherit both instead of each making them on its first chunk."""
+    idx = _check_inputs(rig, all_indices, config, backgrounds)
+    empty_scene(read_frame, rig, lookup_for(rig, config), idx, config, backgrounds)
+
+
 def start_models(
     read_frame: ReadFrame,
     rig: Rig,
