@@ -208,17 +208,22 @@ def direct(scene: Path) -> dict[str, Any]:
 
 
 @contextlib.contextmanager
-def redis_pg_deployment(tmp_path: Path, **settings: Any) -> Iterator[Deployment]:
-    """Redis (database 9, flushed) and a fresh PostgreSQL database, with a Deployment on them."""
+def redis_pg_deployment(tmp_path: Path, redis_db: int | None = None, **settings: Any) -> Iterator[Deployment]:
+    """Redis (database ``redis_db``, flushed; default ``POSETRELLIS_TEST_REDIS_DB`` or 9: test runs sharing
+    one Redis at once need different ones, or their workers take each other's tasks) and a fresh
+    PostgreSQL database with the schema, with a Deployment on them."""
     require_redis()
     import redis
 
-    url = REDIS_URL.rstrip("/") + "/9"
+    if redis_db is None:
+        redis_db = int(os.environ.get("POSETRELLIS_TEST_REDIS_DB", "9"))
+    url = REDIS_URL.rstrip("/") + f"/{redis_db}"
     redis.Redis.from_url(url).flushdb()
     with fresh_pg_database() as db:
         settings = {"stall_seconds": 4.0, "task_retries": 30, **settings}
         s = Settings(home=tmp_path / "home", database_url=db, broker_url=url, **settings)
         s.ensure_home()
+        upgrade_database(db)  # workers started before the first job beat from the start
         (tmp_path / "logs").mkdir()
         dep = Deployment(s, tmp_path / "logs")
         try:
