@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy import ColumnElement, and_, delete, false, func, or_, select, update
 from sqlalchemy.dialects import postgresql, sqlite
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, aliased
 
 from services.io.records import decode_observation, decode_state, encode_observation, encode_state
 from services.io.temporal import decode_temporal_state, encode_temporal_state
@@ -282,7 +282,7 @@ def take_lost_work(
 ) -> tuple[list[tuple[int, int]], list[int]]:
     """Work to send again, marked queued and held by nobody (one conditional update each, so that two
     reconcilers at once take it once): chunks held by a worker silent for ``dead_after`` (a worker killed
-    whole); chunks queued and started by nobody for ``stall`` (messages a broker restart lost); and the
+    whole); chunks queued for ``stall`` while no chunk at all was started (messages a broker restart lost); and the
     same two cases for jobs in the trajectory stage. Work held by a live worker is never taken, however
     long it runs. A running chunk or stage that names no worker (an older release) counts as lost after
     ``stall``. Returns ``(job, chunk)`` pairs and job ids, in order."""
@@ -290,8 +290,16 @@ def take_lost_work(
     stall_cut, dead_cut = now - stall, now - dead_after
     active = select(Job.id).where(Job.status.in_(("queued", "running")))
     created = select(Job.created_at).where(Job.id == JobChunk.job_id).scalar_subquery()
+    # while workers keep starting chunks, the queue is being served: a chunk waiting its turn in a long
+    # queue is not lost (re-sending it would only add a duplicate message per stall period)
+    other = aliased(JobChunk)
+    serving = select(other.job_id).where(other.started_at >= stall_cut).exists()
     chunk_lost = or_(
-        and_(JobChunk.status.in_(("pending", "queued")), func.coalesce(JobChunk.enqueued_at, created) < stall_cut),
+        and_(
+            JobChunk.status.in_(("pending", "queued")),
+            func.coalesce(JobChunk.enqueued_at, created) < stall_cut,
+            ~serving,
+        ),
         and_(
             JobChunk.status == "running",
             JobChunk.started_at < dead_cut,

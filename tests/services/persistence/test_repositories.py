@@ -198,10 +198,20 @@ def test_lost_work_is_queued_chunks_nobody_started(db_url):
     with transaction(db_url) as s:
         job = make_job(s)
         repo.mark_chunks_queued(s, job.id, [0, 1])
-    hour, never = timedelta(seconds=3600), timedelta(seconds=-1)
+    hour = timedelta(seconds=3600)
     with transaction(db_url) as s:
         assert repo.take_lost_work(s, hour, hour) == ([], [])
-        assert repo.take_lost_work(s, never, hour) == ([(job.id, 0), (job.id, 1)], [])
+        other = make_job(s, chunks=((0, 19),)).id
+        repo.start_chunk(s, other, 0, "host:1")
+        s.execute(update(JobChunk).where(JobChunk.job_id == job.id).values(enqueued_at=utcnow() - 2 * hour))
+    minute = timedelta(seconds=60)
+    with transaction(db_url) as s:
+        # a chunk started within the stall time: the queue is being served, waiting chunks are not lost
+        assert repo.take_lost_work(s, minute, hour) == ([], [])
+        s.execute(
+            update(JobChunk).where(JobChunk.job_id == other).values(status="done", started_at=utcnow() - 2 * hour)
+        )
+        assert repo.take_lost_work(s, minute, hour) == ([(job.id, 0), (job.id, 1)], [])
     with transaction(db_url) as s:
         # taken means queued again just now: a second reconciler does not send it too
         assert repo.take_lost_work(s, timedelta(seconds=60), hour) == ([], [])
@@ -247,7 +257,10 @@ def test_a_trajectory_stage_is_held_like_a_chunk(db_url):
     with transaction(db_url) as s:
         job_id = make_job(s, chunks=((0, 19),)).id
         repo.heartbeat(s, "a@host", "host", 11, "trajectory")
-        assert repo.claim_trajectory(s, job_id, "a@host", "t1", dead_after) is False  # still in stage 1
+        # during stage 1 too (it overlaps stage 1), one delivery at a time, until it lets go
+        assert repo.claim_trajectory(s, job_id, "a@host", "t0", dead_after) is True
+        assert repo.claim_trajectory(s, job_id, "a@host", "t1", dead_after) is False
+        repo.release_trajectory(s, job_id, "t0")
         s.execute(update(Job).where(Job.id == job_id).values(stage="trajectory"))
         s.execute(update(JobChunk).values(status="done"))
         assert repo.claim_trajectory(s, job_id, "a@host", "t1", dead_after) is True
