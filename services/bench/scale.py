@@ -137,6 +137,7 @@ def _measure(
                 submit.create_job(s, submit.record_sequence(s, st).id, config, submission_id=sub.id).id for st in plan
             ]
         # the workers start once the jobs exist: the pool warms up for them before it forks
+        cpu_before = _children_cpu()
         with local_workers(settings, n):
             start = time.perf_counter()
             with transaction(settings.database_url) as s:
@@ -144,6 +145,8 @@ def _measure(
                     submit.enqueue(s, app, job_id)
             statuses = [wait(settings, app, job_id, poll=0.2) for job_id in job_ids]
             wall = time.perf_counter() - start
+        # the pool has stopped and been waited for: its processes' CPU time (start-up included) is ours now
+        cpu = _children_cpu() - cpu_before
         failed = [st for st in statuses if st["status"] != "done"]
         if failed:
             raise JobFailed(f"job {failed[0]['id']} failed: {failed[0]['error']}")
@@ -163,6 +166,8 @@ def _measure(
                 "tasks": sum(len(c) + 1 for c, _ in times),
                 "busy_s": busy,
                 "occupancy": busy / (wall * n),
+                "cpu_s": cpu,
+                "cpu_percent": 100 * cpu / wall,
             }
         )
     base = rows[0]
@@ -171,8 +176,14 @@ def _measure(
     overhead_task = max(0.0, (base["wall_s"] * base["workers"] - base["busy_s"]) / base["tasks"])
     overhead_frame = (base["wall_s"] * base["workers"]) / frames - direct_per_frame
     lines.append(f"direct (no queue, {seq_paths[0].name}): {1 / direct_per_frame:.2f} triplets/s")
-    lines.append("measured (efficiency against the first row; occupancy: task compute / (wall x processes)):")
+    lines.append(
+        "measured (efficiency against the first row; occupancy: task compute / (wall x processes); CPU: the "
+        "pool's CPU time, start-up included):"
+    )
     lines += throughput_lines(rows)
+    lines += [f"  {r['workers']} process(es): {r['cpu_s']:.1f} CPU s, {r['cpu_percent']:.0f} % CPU" for r in rows]
+    if overhead_frame < 0:
+        lines.append("(the direct run was slower per triplet than the queued one: the machine's load changed)")
     lines.append(
         f"queue overhead: {overhead_frame * 1000:.0f} ms per triplet against the direct run, "
         f"{overhead_task * 1000:.0f} ms per task (queue round trip, loading and storing; measured with "
@@ -246,6 +257,14 @@ def _models(
         None,
     )
     return model, batch, limit
+
+
+def _children_cpu() -> float:
+    """User and system CPU seconds of this process's waited-for children (and theirs)."""
+    import resource
+
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def _efficiency(rows: list[dict[str, Any]]) -> None:
