@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import logging
 import os
 import socket
 from typing import Any, ClassVar
@@ -15,6 +14,7 @@ default_single_threaded()
 
 from celery import Celery, bootsteps  # noqa: E402
 from celery.signals import worker_init, worker_process_init  # noqa: E402
+from celery.utils.log import get_logger  # noqa: E402
 
 from services.jobs import recovery  # noqa: E402
 from services.jobs.queue import celery_config  # noqa: E402
@@ -22,7 +22,7 @@ from services.persistence import repositories as repo  # noqa: E402
 from services.persistence.db import dispose_engines, private_session_factory  # noqa: E402
 from services.settings import get_settings  # noqa: E402
 
-log = logging.getLogger(__name__)
+log = get_logger(__name__)
 
 app = Celery("posetrellis", include=["workers.tasks"])
 app.conf.update(celery_config(get_settings()))

@@ -67,3 +67,20 @@ def test_chunks_are_sized_to_the_pool():
     assert pool_chunk_size(6, 4) == 5  # never below the smallest
     with pytest.raises(ValueError, match="processes >= 1"):
         pool_chunk_size(60, 0)
+
+
+def test_a_worker_warms_up_for_the_unfinished_jobs(tmp_path, scene):
+    from services.preprocess import pipeline
+
+    settings = Settings(home=tmp_path / "home")
+    settings.ensure_home()
+    dep = Deployment(settings, tmp_path)
+    job_id = dep.submit(scene, job_config("single", {"preprocess": {"warmup_frames": 3}}, chunk_size=4))
+    again = dep.submit(scene, job_config("single", {"preprocess": {"warmup_frames": 3}}, chunk_size=4))
+    pipeline._LOOKUPS.clear()
+    assert runners.warm_up(settings) == [job_id, again]
+    # one voxel lookup for both jobs of the sequence, made here (before a pool would fork), found by the chunks
+    assert len(pipeline._LOOKUPS) == 1
+    lookup = next(iter(pipeline._LOOKUPS.values()))
+    with open_sequence(scene) as seq:
+        assert pipeline.lookup_for(seq.rig, job_config("single").preprocess) is lookup
