@@ -12,6 +12,10 @@ x-app: &app
     POSETRELLIS_HOME: /data
     POSETRELLIS_DATABASE_URL: postgresql+psycopg://posetrellis:posetrellis@postgres:5432/posetrellis
     POSETRELLIS_BROKER_URL: redis://redis:6379/0
+    # the default exemplar library of jobs that name none (the API registers it as "default"; the workers
+    # preload it): build it once with `docker compose run --rm api posetrellis library build --out
+    # /data/libraries/default.ptlib`
+    POSETRELLIS_LIBRARY: /data/libraries/default.ptlib
   volumes:
     - data:/data
   restart: unless-stopped
@@ -63,7 +67,7 @@ services:
       redis:
         condition: service_healthy
     healthcheck:
-      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/health')"]
+      test: ["CMD", "python", "-c", "import urllib.request; urllib.request.urlopen('http://127.0.0.1:8000/v1/health')"]
       interval: 10s
       timeout: 5s
       retries: 10

@@ -1,7 +1,7 @@
 """worker liveness: a heartbeat row per worker, and which worker and delivery hold a chunk or a trajectory stage
 
 Revision ID: 0007
-Revises: 0005 (to be re-chained onto 0006 when it lands)
+Revises: 0006
 Create Date: 2026-12-16 23:45:00
 
 Lost work is found from the workers' heartbeats (``workers.last_seen``) rather than from how long a
@@ -17,7 +17,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision: str = "0007"
-down_revision: str | None = "0005"
+down_revision: str | None = "0006"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 

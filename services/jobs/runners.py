@@ -33,6 +33,10 @@ RESULT_BATCH_FRAMES = 5
 """The trajectory worker commits results (and progress) every this many frames."""
 
 
+PROGRESS_SECONDS = 1.0
+"""A per-frame task records the frames of its chunk done so far at most this often."""
+
+
 class JobFailed(Exception):
     """A permanent failure of a job (bad data, a bug): the job is marked failed with this reason."""
 
@@ -103,10 +107,20 @@ def run_detect(
     seq = _open(path)
     indices = [i for i in seq.indices if first <= i <= last]
     start = time.perf_counter()
+    reported = [start]
+
+    def progress(done: int) -> None:
+        # a short transaction of its own, at most every PROGRESS_SECONDS: progress moves per frame
+        now = time.perf_counter()
+        if done < len(indices) and now - reported[0] >= PROGRESS_SECONDS:
+            reported[0] = now
+            with transaction(url) as s:
+                repo.chunk_progress(s, job_id, chunk, done)
+
     try:
         library = None if config.library is None else _library(config)
         observations = detect_chunk(
-            seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library
+            seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library, progress
         )
     except (ValueError, OSError) as exc:
         raise JobFailed(f"frames {first}-{last}: {exc}") from exc
@@ -193,6 +207,8 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
         while k < len(ready):
             batch = ready[k : k + RESULT_BATCH_FRAMES]
             with transaction(url) as s:
+                if not repo.job_active(s, job_id):  # cancelled (or failed) meanwhile: stop here
+                    return
                 observations = repo.observations(s, job_id, batch[0], batch[-1])
             steps = [stage.step(obs) for obs in observations]
             last = complete and k + len(batch) >= len(all_indices)

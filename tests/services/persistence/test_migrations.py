@@ -18,6 +18,8 @@ TABLES = {
     "frame_observations",
     "frame_results",
     "frame_evaluations",
+    "libraries",
+    "workers",
 }
 
 
