@@ -48,8 +48,9 @@ def register(sub: Any) -> None:
         "--chunk-size",
         type=int,
         default=None,
-        help="frames per per-frame task (part of the configuration: the background model warms up per chunk; "
-        "default 25)",
+        help="frames per per-frame task (part of the configuration and stored with the result: the background "
+        "model warms up per chunk); default about two chunks per local worker process, at most 25 (25 with "
+        "--workers 0)",
     )
     r.add_argument(
         "--library",
@@ -111,15 +112,19 @@ def register(sub: Any) -> None:
     rv.set_defaults(handler=_users_revoke)
 
 
-def worker_command(queues: str, concurrency: int | None, beat: bool = False, loglevel: str = "INFO") -> list[str]:
-    from services.jobs.queue import QUEUES
+def worker_command(
+    queues: str, concurrency: int | None, beat: bool = False, loglevel: str = "INFO", prefix: str = "posetrellis"
+) -> list[str]:
+    """The ``celery worker`` command line; every worker gets a node name of its own (its liveness is kept
+    under that name, :func:`services.jobs.queue.unique_node_name`)."""
+    from services.jobs.queue import QUEUES, unique_node_name
 
     names = [q.strip() for q in queues.split(",") if q.strip()]
     unknown = [q for q in names if q not in QUEUES]
     if not names or unknown:
         raise CliError(f"--queues must name some of {', '.join(QUEUES)}, got {queues!r}")
     cmd = [sys.executable, "-m", "celery", "-A", "workers.app", "worker", "--queues", ",".join(names)]
-    cmd += ["--loglevel", loglevel, "--without-gossip", "--without-mingle"]
+    cmd += ["--loglevel", loglevel, "--without-gossip", "--without-mingle", "-n", unique_node_name(prefix)]
     if concurrency is not None:
         if concurrency < 1:
             raise CliError(f"--concurrency must be at least 1, got {concurrency}")
@@ -130,6 +135,10 @@ def worker_command(queues: str, concurrency: int | None, beat: bool = False, log
 
 
 def _worker(args: argparse.Namespace) -> int:
+    from services.settings import get_settings
+
+    # beat keeps its schedule file there (services.jobs.queue.celery_config)
+    get_settings().ensure_home()
     cmd = worker_command(args.queues, args.concurrency, args.beat, args.loglevel)
     if args.library:
         if not Path(args.library).is_dir():
@@ -151,8 +160,7 @@ def start_local_workers(settings: Any, n: int, library: str | None = None) -> tu
     """A local worker pool of ``n`` processes on both queues; its log goes to ``$POSETRELLIS_HOME/logs``.
 
     With ``library``, the pool loads it once before forking (its processes share the mapping)."""
-    cmd = worker_command("frames,trajectory", n, beat=False, loglevel="INFO")
-    cmd += ["-n", f"local{os.getpid()}@%h"]
+    cmd = worker_command("frames,trajectory", n, beat=False, loglevel="INFO", prefix="local")
     logs = Path(settings.home) / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     log = logs / f"worker-{os.getpid()}.log"
@@ -193,7 +201,7 @@ def _run(args: argparse.Namespace) -> int:
     from services.io.files import write_json
     from services.jobs import status as job_status
     from services.jobs import submit
-    from services.jobs.configure import resolve_config
+    from services.jobs.configure import pool_chunk_size, resolve_config
     from services.jobs.queue import client
     from services.persistence.db import transaction
     from services.persistence.schema import upgrade_database
@@ -202,32 +210,36 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.workers < 0:
         raise CliError(f"--workers must be 0 or more, got {args.workers}")
+    settings = get_settings()
+    settings.ensure_home()
+    upgrade_database(settings.database_url)
+    stored = store_sequence(args.sequence, settings.sequences_dir)
+    chunk_size = args.chunk_size
+    if chunk_size is None and args.workers > 0:
+        chunk_size = pool_chunk_size(stored.frame_count, args.workers)
     try:
         config = resolve_config(
             args.config,
             seed=args.seed,
-            chunk_size=args.chunk_size,
+            chunk_size=chunk_size,
             library=args.library,
             likelihoods=args.likelihoods,
             motion=args.motion,
         )
     except ValueError as exc:
         raise CliError(str(exc)) from None
-    settings = get_settings()
-    settings.ensure_home()
-    upgrade_database(settings.database_url)
-    stored = store_sequence(args.sequence, settings.sequences_dir)
     if config.particle_filter and not (Path(stored.path) / "groundtruth_angles.json").is_file():
         from services.pipeline.papf import NO_TRUE_POSES
 
         raise CliError(f"{args.sequence}: {NO_TRUE_POSES}")
     app = client(settings)
-    proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     started = time.perf_counter()
+    with transaction(settings.database_url) as s:
+        job_id = submit.create_job(s, submit.record_sequence(s, stored).id, config).id
+    # started once the job exists: the pool warms up for it (voxel lookup, empty scene) before forking
+    proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     try:
         with transaction(settings.database_url) as s:
-            rec = submit.record_sequence(s, stored)
-            job_id = submit.create_job(s, rec.id, config).id
             submit.enqueue(s, app, job_id)
         bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
 

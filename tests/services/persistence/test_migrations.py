@@ -19,6 +19,7 @@ TABLES = {
     "frame_results",
     "frame_evaluations",
     "libraries",
+    "workers",
 }
 
 
