@@ -132,7 +132,7 @@ def bench_temporal(
             seq_row: dict[str, Any] = {"sequence": path.name, "frames": len(indices), "kind": data_kind(path)}
             for label, name, o in variants:
                 config = job_config(name, o, library=ref)
-                stage = stage_two(config, seq.rig, gt.people)
+                stage = stage_two(config, seq.rig, gt.people, read_frame=seq.read_frame)
                 t1 = time.process_time()
                 steps = [stage.step(obs) for obs in observations]
                 smoothed = [a for st in steps for a in st.smoothed] + list(stage.finish())

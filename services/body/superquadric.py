@@ -86,6 +86,16 @@ def surface_points(sq: Superquadric, n_eta: int, n_omega: int) -> FloatArray:
     eta = np.linspace(-np.pi / 2, np.pi / 2, n_eta)
     omega = np.linspace(-np.pi, np.pi, n_omega, endpoint=False)
     E, W = np.meshgrid(eta, omega, indexing="ij")
+    return surface_at(sq, E.ravel(), W.ravel())
+
+
+def surface_at(sq: Superquadric, eta: FloatArray, omega: FloatArray) -> FloatArray:
+    """Surface points ``(N, 3)`` (metres, the superquadric's frame) at surface coordinates ``eta (N,)``
+    (latitude, ``[-pi/2, pi/2]``) and ``omega (N,)`` (longitude, radians)."""
+    E = np.asarray(eta, dtype=np.float64)
+    W = np.asarray(omega, dtype=np.float64)
+    if E.shape != W.shape:
+        raise ValueError(f"eta and omega must have the same shape, got {E.shape} and {W.shape}")
     ce = _spow(np.cos(E), sq.e1)
     x = sq.a1 * ce * _spow(np.cos(W), sq.e2)
     y = sq.a2 * ce * _spow(np.sin(W), sq.e2)

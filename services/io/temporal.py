@@ -1,9 +1,10 @@
 """The stored form of the temporal stage's checkpoint (:class:`~services.pipeline.records.TemporalState`).
 
 One ``.npz`` blob (deflated): the scalars and the pending answers as one JSON document (``meta``),
-and per track its trellis arrays (each window frame's nodes, the List Viterbi's state) under
-``t<k>.`` keys. Reading it back gives a state from which the stage continues exactly as the
-written one would have (tested).
+and per track its trellis arrays (each window frame's nodes, the List Viterbi's state) and, with
+``st-det-pred``, its texture (the texels' filters and what adaptation remembers, ``t<k>.tex.``) under
+``t<k>.`` keys; a checkpoint without texture reads back as one. Reading it back gives a state from
+which the stage continues exactly as the written one would have (tested).
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ from services.pipeline.records import Pending, PersonAnswer, Pose3D, TemporalSta
 from services.temporal.list_viterbi import WindowState
 from services.temporal.sampling import PredictionCounts
 from services.temporal.trellis import Nodes, TrackWindow
+from services.texture.adapt import GROUP_NAMES, TrackTexture
 
 TEMPORAL_STATE_VERSION = 1
 
@@ -108,6 +110,16 @@ def encode_temporal_state(state: TemporalState) -> bytes:
                 arrays[f"t{k}.n{j}.predicted"] = n.predicted
             for name, a in w.viterbi.to_arrays().items():
                 arrays[f"t{k}.lv.{name}"] = np.asarray(a)
+        x = t.texture
+        if x is not None:
+            doc["texture"] = {"history": len(x.part_ll), "adaptations": x.adaptations}
+            arrays[f"t{k}.tex.mean"] = np.asarray(x.mean, dtype=np.float64)
+            arrays[f"t{k}.tex.var"] = np.asarray(x.var, dtype=np.float64)
+            arrays[f"t{k}.tex.last_adapted"] = np.asarray(x.last_adapted, dtype=np.int64)
+            arrays[f"t{k}.tex.frames"] = np.asarray(x.frames, dtype=np.int64)
+            arrays[f"t{k}.tex.thresholds"] = np.asarray(x.thresholds, dtype=np.float64)
+            for j, ll in enumerate(x.part_ll):
+                arrays[f"t{k}.tex.ll{j}"] = np.asarray(ll, dtype=np.float64)
         tracks.append(doc)
     meta = {
         "version": TEMPORAL_STATE_VERSION,
@@ -155,7 +167,20 @@ def decode_temporal_state(blob: bytes) -> TemporalState:
             window = TrackWindow(int(d["id"]), z[f"t{k}.frames"], nodes, lv, int(d["window"]["last_found"]))
         root = _required(d["root"], (3,), "a track's root")
         pending = tuple(Pending(_unanswer(p["answer"]), _array(p["truth"], (8, 3))) for p in d["pending"])
-        tracks.append(Track(int(d["id"]), root, int(d["last_seen"]), window, pending))
+        texture = None
+        if d.get("texture") is not None:
+            p = f"t{k}.tex."
+            G = len(GROUP_NAMES)
+            texture = TrackTexture(
+                mean=z[p + "mean"].reshape(-1, 3),
+                var=z[p + "var"].reshape(-1),
+                last_adapted=z[p + "last_adapted"].reshape(G).astype(np.int64),
+                frames=z[p + "frames"].reshape(-1).astype(np.int64),
+                part_ll=tuple(z[f"{p}ll{j}"].reshape(-1, G) for j in range(int(d["texture"]["history"]))),
+                thresholds=z[p + "thresholds"].reshape(-1, G),
+                adaptations=int(d["texture"]["adaptations"]),
+            )
+        tracks.append(Track(int(d["id"]), root, int(d["last_seen"]), window, pending, texture))
     return TemporalState(
         last_index=meta["last_index"],
         next_id=int(meta["next_id"]),

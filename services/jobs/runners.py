@@ -147,7 +147,7 @@ def run_trajectory(settings: Settings, job_id: int) -> None:
         raise JobFailed(f"stage 1 left frames without observations: {missing[:10]}")
     gt = seq.groundtruth
     try:
-        stage = stage_two(config, seq.rig, gt.people if gt is not None else None, state)
+        stage = stage_two(config, seq.rig, gt.people if gt is not None else None, state, seq.read_frame)
     except ValueError as exc:
         raise JobFailed(str(exc)) from exc
     start = time.perf_counter()

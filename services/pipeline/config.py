@@ -31,6 +31,7 @@ from services.preprocess.config import PreprocessConfig
 from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
 from services.temporal.config import TemporalConfig
 from services.temporal.motion import MotionModel
+from services.texture.config import TextureConfig
 from services.validation import ConfigError, check_fields, from_mapping, need, to_mapping
 from services.verify.config import VerifyConfig
 from services.verify.likelihood import Likelihoods
@@ -40,7 +41,15 @@ CONFIG_NAMES: tuple[str, ...] = ("single", "s-det", "s-det-pred", "st-det-pred",
 TEMPORAL_NAMES: tuple[str, ...] = ("s-det", "s-det-pred", "st-det-pred")
 """The configurations whose stage 2 is the List Viterbi (they need a library and the motion model)."""
 
-AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "verify", "track", "temporal", "predictions")
+AVAILABLE_STAGES: tuple[str, ...] = (
+    "preprocess",
+    "hypotheses",
+    "verify",
+    "track",
+    "temporal",
+    "predictions",
+    "texture",
+)
 """Pipeline stages implemented so far, in order; later stages (temporal, texture) plug in
 between without changing the task graph. ``hypotheses`` and ``verify`` run when a library is configured."""
 
@@ -120,6 +129,8 @@ class PipelineConfig:
     """The List Viterbi and the predictions (used by the temporal configurations)."""
     motion: MotionModel = field(default_factory=load_motion_model)
     """The motion model (``posetrellis fit motion``, Eq. 10); default the packaged fit, stored in full."""
+    texture: TextureConfig = field(default_factory=TextureConfig)
+    """Texture adaptation (used by ``st-det-pred``)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -170,6 +181,11 @@ class PipelineConfig:
         """Whether predictions are fed back into verification (the ``-pred`` configurations)."""
         return "predictions" in _NEEDS[self.name] and self.temporal.predictions > 0
 
+    @property
+    def textured(self) -> bool:
+        """Whether texture is adapted and verified against (``st-det-pred``)."""
+        return "texture" in _NEEDS[self.name] and self.texture.adapt_texture
+
     def check_available(self) -> None:
         """Raise ``ValueError`` if this configuration needs stages that do not exist yet, or a library it lacks."""
         missing = [s for s in _NEEDS[self.name] if s not in AVAILABLE_STAGES]
@@ -219,7 +235,15 @@ class PipelineConfig:
         )
 
 
-OVERRIDABLE: tuple[str, ...] = ("preprocess", "track", "hypotheses", "keep_candidates", "verify", "temporal")
+OVERRIDABLE: tuple[str, ...] = (
+    "preprocess",
+    "track",
+    "hypotheses",
+    "keep_candidates",
+    "verify",
+    "temporal",
+    "texture",
+)
 """Top-level keys of a configuration that :func:`job_config` overrides may set (nested objects merge)."""
 
 
@@ -276,7 +300,7 @@ def job_config(
         raise ConfigError(
             f"unknown configuration parameter(s): {', '.join(unknown)}; overrides may set {', '.join(OVERRIDABLE)}"
         )
-    for key in ("preprocess", "track", "hypotheses", "verify", "temporal"):
+    for key in ("preprocess", "track", "hypotheses", "verify", "temporal", "texture"):
         if key in over and not isinstance(over[key], Mapping):
             raise ConfigError(f"{key} must be an object of parameters, got {over[key]!r}")
     if chunk_size is not None:

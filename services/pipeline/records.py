@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from services.temporal.sampling import PredictionCounts
 from services.temporal.trellis import TrackWindow
+from services.texture.adapt import TrackTexture
 from services.verify.evidence import PersonEvidence
 from services.verify.verify import Verified
 
@@ -314,13 +315,15 @@ class Pending:
 
 @dataclass(frozen=True, eq=False)
 class Track:
-    """One person over time: the last root found, the frame it was found in, the trellis, pending answers."""
+    """One person over time: the last root found, the frame it was found in, the trellis, pending answers,
+    and (``st-det-pred``) the adapted texture."""
 
     id: int
     root: FloatArray
     last_seen: int
     window: TrackWindow | None
     pending: tuple[Pending, ...] = ()
+    texture: TrackTexture | None = None
 
 
 @dataclass(frozen=True, eq=False)

@@ -33,7 +33,7 @@ def run_direct(
         if progress is not None:
             progress(len(chunk))
     gt = seq.groundtruth
-    stage = stage_two(config, seq.rig, gt.people if gt is not None else None)
+    stage = stage_two(config, seq.rig, gt.people if gt is not None else None, read_frame=seq.read_frame)
     steps = [stage.step(obs) for obs in sorted(observations, key=lambda o: o.index)]
     smoothed = [a for st in steps for a in st.smoothed] + list(stage.finish())
     frames = [st.frame for st in steps]

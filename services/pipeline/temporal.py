@@ -11,6 +11,12 @@ window (or when the track or the sequence ends). A track whose person is not fou
 an empty frame (detections only) or its predictions at a neutral likelihood (with predictions), which
 bridges the gap; after ``max_gap_frames`` frames without its person the track ends.
 
+With ``st-det-pred`` each track also carries its adapted texture (:class:`services.texture.TrackTexture`):
+once some of its texels are known, every node of the frame (detections and predictions alike) adds the
+texture term ``log p(D_t)`` (Eq. 7, over the observations with an image; unknown texels do not count), and
+after the frame joins the trellis each part group may adapt its texture from the best of the optimal
+trajectory's last five poses (:mod:`services.texture.adapt`), reading that frame's images again.
+
 Randomness (the predictions) is drawn from ``numpy.random.default_rng([seed, track id, frame])``, so a
 step recomputed after a redelivery draws the same predictions; the whole state is a frozen
 :class:`TemporalState` that :mod:`services.io.records` stores as the trajectory checkpoint.
@@ -19,7 +25,7 @@ step recomputed after a redelivery draws the same predictions; the whole state i
 from __future__ import annotations
 
 import time
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, replace
 
 import numpy as np
@@ -40,6 +46,7 @@ from services.pipeline.records import (
 from services.pipeline.stages import (
     Choice,
     GroundTruthFn,
+    ReadFrame,
     TrajectoryStage,
     answer_frame,
     measurer_for,
@@ -48,10 +55,16 @@ from services.pipeline.stages import (
 from services.pipeline.track import associate
 from services.temporal.motion import MotionModel
 from services.temporal.sampling import predict
-from services.temporal.trellis import Nodes, best_nodes, extend
-from services.verify import Measurer, observations, verify
+from services.temporal.trellis import Nodes, TrackWindow, best_nodes, extend
+from services.texture.acquire import acquire
+from services.texture.adapt import GROUP_NAMES, TrackTexture, choose_frames, part_thresholds
+from services.texture.kalman import kalman_step
+from services.texture.texels import TexelGrid, texel_grid, texture_model
+from services.verify import Measurer, TextureModel, observations, texture_term, verify
 
 FloatArray = NDArray[np.float64]
+ImagesFn = Callable[[int], Mapping[str, NDArray[np.uint8]]]
+"""``images(frame index) -> {camera name: (H, W, 3) uint8 image}``: a frame's images from the stored sequence."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,6 +104,71 @@ def _finalize(track: Track, upto: int | None) -> tuple[Track, list[PersonAnswer]
     return replace(track, pending=tuple(keep)), out
 
 
+def _per_observation(part_ll: FloatArray, cameras: NDArray[np.int64]) -> FloatArray:
+    """``(n, G)`` part log-likelihoods divided by the observations that measured each hypothesis."""
+    out: FloatArray = np.asarray(part_ll, dtype=np.float64) / np.maximum(np.asarray(cameras), 1)[:, None]
+    return out
+
+
+def track_texture_model(texture: TrackTexture | None, grid: TexelGrid, config: PipelineConfig) -> TextureModel | None:
+    """The texture verification measures ``D_t`` with: the filters' state on verification's mesh (None
+    while no texel is known)."""
+    if texture is None or not texture.known.any():
+        return None
+    return texture_model(grid, texture.mean, texture.known, config.verify.mesh)
+
+
+def adapt_texture(
+    texture: TrackTexture,
+    window: TrackWindow,
+    grid: TexelGrid,
+    config: PipelineConfig,
+    rig: Rig,
+    images: ImagesFn,
+) -> TrackTexture:
+    """One frame's adaptation of a track's texture (after the frame joined the trellis and ``texture``
+    remembered it): per part group, the best of the optimal trajectory's last poses above the threshold
+    (:func:`services.texture.choose_frames`) gives its texels' measurements; every texel's filter steps."""
+    tx = config.texture
+    best = best_nodes(window)
+    where = {int(f): k for k, f in enumerate(window.frames)}
+    H, G = len(texture.frames), len(GROUP_NAMES)
+    ll = np.full((H, G), -np.inf)
+    picked: list[tuple[int, int]] = []
+    for h, f in enumerate(texture.frames):
+        k = where.get(int(f))
+        node = int(best[k]) if k is not None else -1
+        picked.append((-1 if k is None else k, node))
+        if node >= 0 and node < len(texture.part_ll[h]):
+            ll[h] = texture.part_ll[h][node]
+    chosen = choose_frames(ll, texture.thresholds, texture.frames, texture.last_adapted)
+    z = np.zeros_like(texture.mean)
+    seen = np.zeros(len(grid), dtype=bool)
+    group = grid.group
+    for f in sorted({int(c) for c in chosen if c >= 0}):
+        k, node = picked[int(np.flatnonzero(texture.frames == f)[0])]
+        n = window.nodes[k]
+        frame_images = images(f)
+        ob = acquire(
+            grid,
+            n.poses[node],
+            n.roots[node],
+            list(rig.cameras),
+            [frame_images.get(name) for name in rig.names],
+            occluder_mesh=tx.occluder_mesh,
+            occlusion_tolerance_m=tx.occlusion_tolerance_m,
+            min_cos=tx.min_cos,
+        )
+        take = ob.seen & np.isin(group, np.flatnonzero(chosen == f))
+        z[take] = ob.colors[take]
+        seen |= take
+    mean, var = kalman_step(texture.mean, texture.var, z, seen, tx.process_var, tx.measurement_var)
+    last = np.where(chosen >= 0, chosen, texture.last_adapted)
+    return replace(
+        texture, mean=mean, var=var, last_adapted=last, adaptations=texture.adaptations + int((chosen >= 0).sum())
+    )
+
+
 def temporal_step(
     state: TemporalState,
     observation: FrameObservation,
@@ -99,6 +177,8 @@ def temporal_step(
     motion: MotionModel,
     measurer: Measurer,
     truth: Mapping[int, FloatArray] | None = None,
+    images: ImagesFn | None = None,
+    grid: TexelGrid | None = None,
 ) -> tuple[TemporalState, TemporalStep]:
     """The temporal stage for one frame (see the module docstring).
 
@@ -118,8 +198,17 @@ def temporal_step(
         Verification's renderer for ``config.verify``.
     truth : mapping of true person id to (8, 3) float array, metres, optional
         The frame's ground truth (None: the sequence has none).
+    images : callable, optional
+        A frame's images (``st-det-pred`` needs them: the texture's colours).
+    grid : TexelGrid, optional
+        The texels (``st-det-pred``; default :func:`services.texture.texel_grid` at ``config.texture.texels``).
     """
     index = int(observation.index)
+    textured = config.textured
+    if textured and images is None:
+        raise ValueError(f"configuration {config.name!r} adapts texture and needs the frames' images")
+    if textured and grid is None:
+        grid = texel_grid(measurer.body, *config.texture.texels)
     if state.last_index is not None and index <= state.last_index:
         raise ValueError(f"frames must come in ascending order: {index} after {state.last_index}")
     tc = config.temporal
@@ -141,27 +230,39 @@ def temporal_step(
         tid = int(ids[k])
         old = live.get(tid)
         nodes = detection_nodes(person)
-        if with_predictions and old is not None and old.window is not None and person.evidence is not None:
+        h = person.hypotheses
+        ok_det = np.isfinite(h.log_likelihood)
+        part_ll = [_per_observation(h.part_log_likelihood[ok_det], h.cameras[ok_det])]
+        texture = None if not textured or grid is None else (old.texture if old is not None else None)
+        model = track_texture_model(texture, grid, config) if grid is not None else None
+        obs = None
+        if person.evidence is not None:
+            frame_images = images(index) if model is not None and images is not None else None
+            obs = observations(person.evidence, rig, config.verify, frame_images)
+        if model is not None and obs and len(nodes):
+            # the detections were verified by shape in stage 1: add the texture term, as for the predictions
+            d = measurer.measure(obs, nodes.poses, nodes.roots, model)
+            nodes = replace(nodes, log_likelihood=nodes.log_likelihood + texture_term(d, config.likelihoods))
+        if with_predictions and old is not None and old.window is not None and obs is not None:
             rng = np.random.default_rng([config.seed, tid, index])
             pred, c = predict(old.window, index, motion, tc, rng, motion.fps, observed_root=person.position)
             counts = counts + c
             if len(pred):
-                v = verify(
-                    observations(person.evidence, rig, config.verify),
-                    pred.poses,
-                    pred.roots,
-                    config.likelihoods,
-                    config.verify,
-                    measurer,
-                )
+                v = verify(obs, pred.poses, pred.roots, config.likelihoods, config.verify, measurer, model)
                 ok = np.isfinite(v.log_likelihood)
                 nodes = Nodes.join(
                     nodes,
                     Nodes(v.poses[ok], v.roots[ok], v.log_likelihood[ok], np.ones(int(ok.sum()), dtype=bool)),
                 )
+                part_ll.append(_per_observation(v.part_log_likelihood[ok], v.cameras[ok]))
         window = old.window if old is not None else None
         if window is not None or len(nodes):
             window = extend(window, tid, index, nodes, motion, tc)
+        if textured and grid is not None and images is not None and window is not None:
+            texture = texture if texture is not None else TrackTexture.empty(len(grid))
+            thresholds = part_thresholds(config.likelihoods.parts, len(obs or ()), config.texture.adapt_quantile)
+            texture = texture.remember(index, np.concatenate(part_ll), thresholds, config.texture.history)
+            texture = adapt_texture(texture, window, grid, config, rig, images)
         choice = None
         if window is not None and len(nodes):
             best = int(best_nodes(window)[-1])
@@ -169,7 +270,7 @@ def temporal_step(
             choice = Choice(n.poses[best], n.roots[best], float(n.log_likelihood[best]), bool(n.predicted[best]))
         choices.append(choice)
         pending = old.pending if old is not None else ()
-        updated[tid] = Track(tid, roots[k].copy(), index, window, pending)
+        updated[tid] = Track(tid, roots[k].copy(), index, window, pending, texture)
     for tid, t in live.items():
         if tid in updated:
             continue
@@ -183,7 +284,15 @@ def temporal_step(
                 # no evidence of the person in this frame: every prediction alike (a neutral likelihood)
                 gap_nodes = replace(pred, log_likelihood=np.zeros(len(pred)))
             window = extend(window, tid, index, gap_nodes, motion, tc)
-        updated[tid] = replace(t, window=window)
+        texture = t.texture
+        if texture is not None and window is not None and grid is not None and images is not None:
+            # no evidence of the person: nothing to adapt from in this frame, but the filters age
+            G = len(GROUP_NAMES)
+            texture = texture.remember(
+                index, np.full((len(gap_nodes), G), -np.inf), np.full(G, np.inf), config.texture.history
+            )
+            texture = adapt_texture(texture, window, grid, config, rig, images)
+        updated[tid] = replace(t, window=window, texture=texture)
     answers, evaluation, matched = answer_frame(
         index,
         [int(i) for i in ids],
@@ -236,6 +345,9 @@ class TemporalStage:
         ``groundtruth(index) -> {true person id: (8, 3) array}``; None without ground truth.
     state : TemporalState, optional
         Where to resume (default: before the first frame).
+    read_frame : callable, optional
+        ``read_frame(camera, index) -> (H, W, 3) uint8 image`` of the stored sequence (``st-det-pred``
+        needs it; the last few frames' images are kept).
     """
 
     def __init__(
@@ -244,21 +356,39 @@ class TemporalStage:
         rig: Rig,
         groundtruth: GroundTruthFn | None = None,
         state: TemporalState | None = None,
+        read_frame: ReadFrame | None = None,
     ) -> None:
         if not config.temporal_stage:
             raise ValueError(f"configuration {config.name!r} has no temporal stage")
+        if config.textured and read_frame is None:
+            raise ValueError(f"configuration {config.name!r} adapts texture and needs the sequence's images")
         self.config = config
         self.rig = rig
         self.groundtruth = groundtruth
         self.motion = config.motion.at_fps(float(rig.fps)) if rig.fps else config.motion
         self.measurer = measurer_for(config)
         self.state = state if state is not None else TemporalState()
+        self.read_frame = read_frame
+        self.grid = texel_grid(self.measurer.body, *config.texture.texels) if config.textured else None
+        self._images: dict[int, dict[str, NDArray[np.uint8]]] = {}
+
+    def images(self, index: int) -> dict[str, NDArray[np.uint8]]:
+        """A frame's images (camera name to image), the last ``texture.history + 1`` frames read kept."""
+        if index not in self._images:
+            if self.read_frame is None:
+                raise ValueError("this stage was given no images")
+            read = self.read_frame
+            self._images[index] = {name: np.asarray(read(name, index)) for name in self.rig.names}
+            while len(self._images) > self.config.texture.history + 1:
+                del self._images[min(self._images)]
+        return self._images[index]
 
     def step(self, observation: FrameObservation) -> TemporalStep:
         """The next frame's on-line answers, and the answers of earlier frames that are now smoothed."""
         truth = self.groundtruth(observation.index) if self.groundtruth is not None else None
+        images = self.images if self.config.textured else None
         self.state, out = temporal_step(
-            self.state, observation, self.config, self.rig, self.motion, self.measurer, truth
+            self.state, observation, self.config, self.rig, self.motion, self.measurer, truth, images, self.grid
         )
         return out
 
@@ -292,12 +422,15 @@ def stage_two(
     rig: Rig,
     groundtruth: GroundTruthFn | None = None,
     state: TrajectoryState | TemporalState | None = None,
+    read_frame: ReadFrame | None = None,
 ) -> SingleFrameStage | TemporalStage:
-    """Stage 2 of ``config``: the List Viterbi for the temporal configurations, else the single-frame choice."""
+    """Stage 2 of ``config``: the List Viterbi for the temporal configurations, else the single-frame choice.
+
+    ``read_frame`` (``(camera, index) -> image`` of the stored sequence) is needed by ``st-det-pred``."""
     if config.temporal_stage:
         if state is not None and not isinstance(state, TemporalState):
             raise ValueError("a temporal configuration resumes only from a temporal checkpoint")
-        return TemporalStage(config, rig, groundtruth, state)
+        return TemporalStage(config, rig, groundtruth, state, read_frame)
     if state is not None and not isinstance(state, TrajectoryState):
         raise ValueError("the single-frame configuration resumes only from its own checkpoint")
     return SingleFrameStage(config, groundtruth, state)

@@ -22,7 +22,7 @@ from services.verify.measures import (
     normalised_rgb,
     texture_distance,
 )
-from services.verify.verify import Verified, score, verify
+from services.verify.verify import Verified, score, texture_term, verify
 
 __all__ = [
     "GROUPS",
@@ -45,5 +45,6 @@ __all__ = [
     "observe",
     "score",
     "texture_distance",
+    "texture_term",
     "verify",
 ]

@@ -16,6 +16,7 @@ so a hypothesis scores identically in both stages.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -134,7 +135,7 @@ def observations(
     evidence: PersonEvidence,
     rig: Rig,
     config: VerifyConfig,
-    images: dict[str, NDArray[np.uint8]] | None = None,
+    images: Mapping[str, NDArray[np.uint8]] | None = None,
 ) -> list[ViewObservation]:
     """The observations verification measures against, one per camera that sees the person.
 

@@ -79,15 +79,7 @@ def score(distances: Distances, likelihoods: Likelihoods) -> tuple[FloatArray, F
     it the likelihood is the shape term alone for every hypothesis, never a zero for some of them.
     """
     total = likelihoods.shape_log_likelihood(distances.shape_sum, distances.shape_count)
-    if distances.texture is not None and likelihoods.texture is not None:
-        measured = np.isfinite(distances.texture)
-        # observations without an image are left out for every hypothesis alike
-        if measured.any():
-            cameras = measured.any(axis=0)
-            if not np.all(measured[:, cameras]):
-                raise ValueError("the texture distance must be measured in the same observations for every hypothesis")
-            count = np.full(len(total), int(cameras.sum()))
-            total = total + likelihoods.texture_log_likelihood(distances.texture[:, cameras].sum(axis=1), count)
+    total = total + texture_term(distances, likelihoods)
     parts = np.stack(
         [
             likelihoods.part_log_likelihood(
@@ -98,6 +90,29 @@ def score(distances: Distances, likelihoods: Likelihoods) -> tuple[FloatArray, F
         axis=1,
     )
     return total, parts
+
+
+def texture_term(distances: Distances, likelihoods: Likelihoods) -> FloatArray:
+    """``(N,)`` ``log p(D_t)`` of measured distances, the same for every hypothesis's observations; zeros
+    without a texture measured (``distances.texture``), a fitted texture gamma or an observation with an image.
+
+    Raises
+    ------
+    ValueError
+        When the texture was measured in different observations for different hypotheses.
+    """
+    n = distances.views.shape[0]
+    if distances.texture is None or likelihoods.texture is None:
+        return np.zeros(n)
+    measured = np.isfinite(distances.texture)
+    # observations without an image are left out for every hypothesis alike
+    if not measured.any():
+        return np.zeros(n)
+    cameras = measured.any(axis=0)
+    if not np.all(measured[:, cameras]):
+        raise ValueError("the texture distance must be measured in the same observations for every hypothesis")
+    count = np.full(n, int(cameras.sum()))
+    return likelihoods.texture_log_likelihood(distances.texture[:, cameras].sum(axis=1), count)
 
 
 def verify(

@@ -89,7 +89,7 @@ def test_bad_requests_get_actionable_4xx(api, token, tmp_path):
     assert r.status_code == 404 and "no sequence 999" in r.json()["detail"]
     r = api.post("/jobs", headers=auth, json={"sequence_id": 1, "config": "bogus"})
     assert r.status_code == 422 and "unknown configuration 'bogus'" in r.json()["detail"]
-    r = api.post("/jobs", headers=auth, json={"sequence_id": 1, "config": "st-det-pred"})
+    r = api.post("/jobs", headers=auth, json={"sequence_id": 1, "config": "papf"})
     assert r.status_code == 422 and "not available yet" in r.json()["detail"]
     assert api.get("/jobs/12345", headers=auth).status_code == 404
     r = api.post("/submissions", headers=auth, json={"name": "b", "sequence_ids": [7], "configs": ["single"]})

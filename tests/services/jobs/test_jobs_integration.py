@@ -185,7 +185,7 @@ def test_run_refuses_configurations_that_do_not_exist_yet(tmp_path, scene):
         "run",
         str(scene),
         "--config",
-        "st-det-pred",
+        "papf",
         "--out",
         str(tmp_path / "r.json"),
     ]

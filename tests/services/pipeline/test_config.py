@@ -83,8 +83,10 @@ def test_the_temporal_configurations_need_a_library_and_keep_every_verified_hypo
     assert job_config("s-det", {"verify": {"keep": 50}}).verify.keep == 50
     with pytest.raises(ValueError, match=r"'s-det' chooses among verified hypotheses over time and needs an exemplar"):
         job_config("s-det").check_available()
-    with pytest.raises(ValueError, match="'st-det-pred' needs the texture stage"):
+    with pytest.raises(ValueError, match=r"'st-det-pred' chooses among verified hypotheses over time and needs an"):
         job_config("st-det-pred").check_available()
+    assert job_config("st-det-pred").textured and not job_config("s-det-pred").textured
+    assert not job_config("st-det-pred", {"texture": {"adapt_texture": False}}).textured
     with pytest.raises(ValueError, match=r"temporal\.window must be an integer of at least 2"):
         job_config("s-det", {"temporal": {"window": 1}})
 

@@ -243,3 +243,54 @@ def test_two_rendered_people_crossing_keep_their_identities(tmp_path, tiny_libra
     first, last = doc["frames"][0]["people"], doc["frames"][-1]["people"]
     assert {p["id"]: p["root"][0] < 0 for p in first} == {0: True, 1: False}
     assert {p["id"]: p["root"][0] < 0 for p in last} == {0: False, 1: True}, "they did cross"
+
+
+def test_st_det_pred_adapts_texture_and_a_resumed_stage_gives_the_same_answers(tmp_path, tiny_library_path):
+    """st-det-pred on a rendered figure: the tracks' textures get known texels from the images, the
+    texture state survives the checkpoint, and a stage resumed from it gives the undisturbed answers."""
+    from pathlib import Path
+
+    from services.hypotheses import load_library
+    from services.io.sequence import open_sequence
+    from services.pipeline.config import LibraryRef, job_chunks
+    from services.pipeline.frames import sequence_backgrounds
+    from services.pipeline.stages import detect_chunk
+    from tests.helpers.scenes import write_scene
+
+    root = write_scene(Path(tmp_path) / "walk", n_frames=10, people=1, seed=2)
+    lib = load_library(tiny_library_path)
+    ref = LibraryRef(str(tiny_library_path), lib.content_hash)
+    over = {
+        "preprocess": {"warmup_frames": 3, "seed_median_frames": 6},
+        "verify": {"max_hypotheses": 40},
+        "temporal": {"predictions": 10, "window": 6},
+        # adapt from any pose of the trajectory, so that the rule acts on this short scene
+        "texture": {"adapt_quantile": 0.99},
+    }
+    config = job_config("st-det-pred", over, chunk_size=5, library=ref)
+    with pytest.raises(ValueError, match="needs the sequence's images"):
+        TemporalStage(config, _rig())
+    with open_sequence(root) as seq:
+        backgrounds = sequence_backgrounds(seq)
+        obs = [
+            o
+            for chunk in job_chunks(seq.indices, config)
+            for o in detect_chunk(seq.read_frame, seq.rig, chunk, seq.indices, config, backgrounds, lib)
+        ]
+        gt = seq.groundtruth.people
+        _, expected = _run(stage_two(config, seq.rig, gt, read_frame=seq.read_frame), obs)
+        first = stage_two(config, seq.rig, gt, read_frame=seq.read_frame)
+        steps = [first.step(o) for o in obs[:6]]
+        assert isinstance(first, TemporalStage)
+        textures = [t.texture for t in first.state.tracks if t.texture is not None]
+        assert textures and any(t.known.any() for t in textures) and textures[0].adaptations > 0
+        back = decode_temporal_state(encode_temporal_state(first.state))
+        t0 = next(t for t in back.tracks if t.texture is not None).texture
+        np.testing.assert_array_equal(t0.var, textures[0].var)
+        np.testing.assert_array_equal(t0.part_ll[-1], textures[0].part_ll[-1])
+        resumed = stage_two(config, seq.rig, gt, back, read_frame=seq.read_frame)
+        steps += [resumed.step(o) for o in obs[6:]]
+    smoothed = [a for s in steps for a in s.smoothed] + list(resumed.finish())
+    got = with_smoothed([a for s in steps for a in s.frame.answers], smoothed)
+    key = lambda a: (a.frame_index, a.person_id, a.online.error_cm, a.log_likelihood)  # noqa: E731
+    assert [key(a) for a in got] == [key(a) for a in expected]
