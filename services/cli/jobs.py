@@ -63,6 +63,12 @@ def register(sub: Any) -> None:
     )
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
+    r.add_argument(
+        "--debug-dir",
+        metavar="DIR",
+        help="st-det-pred: write per person the adapted textured model from several viewpoints at a few frames "
+        "and the texture maps over time (PNG)",
+    )
     r.set_defaults(handler=_run)
 
     w = sub.add_parser(
@@ -264,7 +270,40 @@ def _run(args: argparse.Namespace) -> int:
             f"({100 * (s['miss_rate'] or 0):.1f} %), {s['false_answers']} false answers"
         )
     print(f"result written to {args.out}")
+    if args.debug_dir:
+        for path in write_texture_debug(settings, job_id, Path(args.debug_dir)):
+            print(f"wrote {path}")
     return 0
+
+
+def write_texture_debug(settings: Any, job_id: int, folder: Path) -> list[Path]:
+    """The PNGs of ``--debug-dir`` (:mod:`services.jobs.texture_debug`, :mod:`services.texture.figures`)."""
+    import cv2
+    import numpy as np
+
+    from services.jobs.texture_debug import job_textures
+    from services.texture.figures import model_views, texture_maps
+
+    try:
+        grid, snaps = job_textures(settings, job_id)
+    except ValueError as exc:
+        raise CliError(f"--debug-dir: {exc}") from None
+    folder.mkdir(parents=True, exist_ok=True)
+    written = []
+    for pid in sorted({s.person_id for s in snaps}):
+        mine = [s for s in snaps if s.person_id == pid]
+        maps = texture_maps(grid, [s.texture for s in mine])
+        views = [model_views(grid, s.texture, s.pose, s.root) for s in mine if s.pose is not None]
+        for name, img in (("texture_maps", maps), ("model_views", np.concatenate(views) if views else None)):
+            if img is None:
+                continue
+            path = folder / f"person{pid}_{name}.png"
+            if not cv2.imwrite(str(path), img):
+                raise CliError(f"--debug-dir: cannot write {path}")
+            written.append(path)
+        frames = ", ".join(str(s.frame) for s in mine)
+        (folder / f"person{pid}_frames.txt").write_text(f"rows are frames {frames}\n", encoding="utf-8")
+    return written
 
 
 def _serve(args: argparse.Namespace) -> int:

@@ -241,7 +241,7 @@ def temporal_step(
             obs = observations(person.evidence, rig, config.verify, frame_images)
         if model is not None and obs and len(nodes):
             # the detections were verified by shape in stage 1: add the texture term, as for the predictions
-            d = measurer.measure(obs, nodes.poses, nodes.roots, model)
+            d = measurer.measure(obs, nodes.poses, nodes.roots, model, shape=False)
             nodes = replace(nodes, log_likelihood=nodes.log_likelihood + texture_term(d, config.likelihoods))
         if with_predictions and old is not None and old.window is not None and obs is not None:
             rng = np.random.default_rng([config.seed, tid, index])

@@ -304,8 +304,12 @@ class Measurer:
         poses: FloatArray,
         roots: FloatArray,
         texture: TextureModel | None = None,
+        shape: bool = True,
     ) -> Distances:
         """Distances of hypotheses ``poses (N, 13)`` at ``roots (N, 3)`` in every observation.
+
+        ``shape`` False measures the texture alone (``views`` and ``parts`` stay NaN): for hypotheses whose
+        shape was measured already.
 
         Every observation measures every hypothesis (:func:`render_canvas`): the model's contour
         outside the window counts the cap, a model with no contour there counts the cap throughout
@@ -331,6 +335,9 @@ class Measurer:
         flat = posed_vertices(self.mesh, P, X, self.body).reshape(-1, 3)
         bw = self.config.back_weight
         tcap = self.config.texture_cap
+        if texture is not None:
+            tcolors = np.ascontiguousarray(texture.colors, dtype=np.float32)
+            tvalid = np.ascontiguousarray(texture.valid, dtype=np.bool_)
         for c, ob in enumerate(observations):
             u0, v0, w, h = ob.window
             uv = (ob.camera.project(flat) - [u0, v0]).reshape(N, -1, 2)
@@ -362,7 +369,9 @@ class Measurer:
                 else:
                     ids, _ = rasterize_faces(at, z[n], self.mesh.faces, cw, ch)
                     labels = np.where(ids >= 0, self._face_label[np.maximum(ids, 0)], 0).astype(np.uint8)
-                    tex[n, c] = texture_distance(ids, image, texture, tcap)
+                    tex[n, c] = _texture_distance(ids, image, tcolors, tvalid, tcap)
+                if not shape:
+                    continue
                 sums, back = _contour_sums(labels, distance, self._group_of, pts, ob.cap)
                 if sums[0, 1] > 0:
                     views[n, c] = sums[0, 0] / sums[0, 1] * ob.scale
@@ -430,6 +439,35 @@ class TextureModel:
     valid: NDArray[np.bool_]
 
 
+@numba.njit(cache=True, nogil=True)
+def _texture_distance(
+    face_ids: NDArray[np.int32],
+    image: NDArray[np.float32],
+    colors: NDArray[np.float32],
+    valid: NDArray[np.bool_],
+    cap: float,
+) -> float:
+    """:func:`texture_distance`, compiled and unchecked."""
+    height, width = face_ids.shape
+    total = 0.0
+    n = 0
+    for r in range(height):
+        for c in range(width):
+            f = face_ids[r, c]
+            if f < 0 or not valid[f]:
+                continue
+            d2 = 0.0
+            for k in range(3):
+                e = float(colors[f, k]) - float(image[r, c, k])
+                d2 += e * e
+            d = np.sqrt(d2)
+            total += d if d < cap else cap  # NaN (no image colour) fails the test and counts the cap
+            n += 1
+    if n == 0:
+        return float(cap)
+    return total / n
+
+
 def texture_distance(
     face_ids: NDArray[np.int32], image: NDArray[np.float32], texture: TextureModel, cap: float
 ) -> float:
@@ -437,7 +475,37 @@ def texture_distance(
 
     Each pixel's Euclidean distance in normalised RGB is truncated at ``cap``; a pixel without an
     image colour (NaN: outside the window) counts ``cap``, and so does a view with no textured pixel.
+
+    Parameters
+    ----------
+    face_ids : (H, W) int32 array
+        Triangle of each pixel (-1: none), as :func:`services.render.raster.rasterize_faces` gives.
+    image : (H, W, 3) float32 array
+        Normalised colours.
+    texture : TextureModel
+    cap : float
     """
+    ids = np.asarray(face_ids)
+    img = np.asarray(image)
+    if ids.ndim != 2 or img.shape != (*ids.shape, 3):
+        raise ValueError(f"need (H, W) face ids and an (H, W, 3) image, got {ids.shape} and {img.shape}")
+    if ids.size and int(ids.max()) >= texture.colors.shape[0]:
+        raise ValueError(f"face ids reach {int(ids.max())}, the texture has {texture.colors.shape[0]} triangles")
+    return float(
+        _texture_distance(
+            np.ascontiguousarray(ids, dtype=np.int32),
+            np.ascontiguousarray(img, dtype=np.float32),
+            np.ascontiguousarray(texture.colors, dtype=np.float32),
+            np.ascontiguousarray(texture.valid, dtype=np.bool_),
+            float(cap),
+        )
+    )
+
+
+def texture_distance_reference(
+    face_ids: NDArray[np.int32], image: NDArray[np.float32], texture: TextureModel, cap: float
+) -> float:
+    """:func:`texture_distance` with numpy (for tests)."""
     f = face_ids.ravel()
     sel = f >= 0
     sel[sel] = texture.valid[f[sel]]

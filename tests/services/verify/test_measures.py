@@ -15,7 +15,13 @@ from services.verify import (
     observe,
     texture_distance,
 )
-from services.verify.measures import _contour_sums, contour_sums, contour_sums_reference, render_canvas
+from services.verify.measures import (
+    _contour_sums,
+    contour_sums,
+    contour_sums_reference,
+    render_canvas,
+    texture_distance_reference,
+)
 from tests.services.verify.conftest import ROOT, true_pose
 
 
@@ -197,6 +203,18 @@ def test_texture_distance_is_truncated_and_counts_the_cap_without_colour():
     assert texture_distance(ids, image, texture, 1.0) == pytest.approx((0.5 + 1.0 + 1.0) / 3)
     untextured = TextureModel(texture.colors, np.array([False, False]))
     assert texture_distance(ids, image, untextured, 0.7) == 0.7
+
+
+def test_the_compiled_texture_distance_agrees_with_the_reference():
+    rng = np.random.default_rng(3)
+    texture = TextureModel(rng.uniform(0, 0.6, (40, 3)).astype(np.float32), rng.uniform(size=40) < 0.7)
+    ids = rng.integers(-1, 40, (30, 25)).astype(np.int32)
+    image = rng.uniform(0, 0.6, (30, 25, 3)).astype(np.float32)
+    image[::7, ::5] = np.nan
+    got = texture_distance(ids, image, texture, 0.3)
+    assert got == pytest.approx(texture_distance_reference(ids, image, texture, 0.3), rel=1e-9)
+    with pytest.raises(ValueError, match="face ids reach"):
+        texture_distance(ids + 50, image, texture, 0.3)
 
 
 def test_a_visible_view_without_edges_takes_part_and_an_invisible_one_does_not(clean):
