@@ -46,6 +46,14 @@ def register(sub: Any) -> None:
         "--texture-lag", type=int, default=5, metavar="L", help="texture acquired L frames earlier (default 5)"
     )
     f.add_argument(
+        "--adapt-quantile",
+        type=float,
+        default=0.5,
+        metavar="Q",
+        help="texture adaptation threshold recorded with the per-part gammas: a part adapts from a pose that fits "
+        "at least as well as this quantile of the true poses' part distances (default 0.5)",
+    )
+    f.add_argument(
         "--tolerance-cm", type=float, default=0.5, help="clustering may cost at most this top-1 error (default 0.5)"
     )
     f.add_argument(
@@ -148,6 +156,8 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
 
     if args.stride < 1 or args.texture_lag < 1 or (args.frames is not None and args.frames < 1):
         raise CliError("--stride, --texture-lag and --frames must be at least 1")
+    if not 0 < args.adapt_quantile < 1:
+        raise CliError(f"--adapt-quantile must lie in (0, 1), got {args.adapt_quantile}")
     verify = VerifyConfig.from_dict(parse_sets(args.set))
     folders = sequence_folders(args.data)
     for f in folders:
@@ -198,7 +208,7 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
         margin = cv["margin"]
         provenance["library"] = {"path": str(Path(args.library).resolve()), "content_hash": library.content_hash}
         provenance["cross_validation"] = cv
-    fitted = Likelihoods(fitted.shape, fitted.parts, fitted.texture, margin, provenance)
+    fitted = Likelihoods(fitted.shape, fitted.parts, fitted.texture, margin, provenance, args.adapt_quantile)
     write_likelihoods(fitted, args.out)
     print(
         f"fitted on {out.person_frames} person-frames of {len(out.sequences)} sequences "
@@ -213,6 +223,13 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
     if fitted.texture is not None:
         t = fitted.texture
         print(f"  texture per camera: k={t.k:.3f} theta={t.theta:.4f} (mean {t.mean:.3f}, n={t.n})")
+    from services.texture import part_thresholds
+
+    thr = part_thresholds(fitted.parts, 3, args.adapt_quantile)
+    print(
+        f"  texture adaptation: quantile {args.adapt_quantile:g} of the true pose's part fit; per observation with "
+        "3 cameras: " + ", ".join(f"{g} {t:.2f} nats" for g, t in zip(fitted.parts, thr, strict=True))
+    )
     if margin is not None:
         h = provenance["cross_validation"]["held_out"]
         print(

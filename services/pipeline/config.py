@@ -285,7 +285,8 @@ def job_config(
         The exemplar library (its path and content hash); None: people only.
     likelihoods : Likelihoods, optional
         A fit other than the packaged one. Its cross-validated clustering threshold
-        (``expand_margin``) becomes ``verify.expand_margin`` unless the overrides set that.
+        (``expand_margin``) becomes ``verify.expand_margin`` and its adaptation threshold
+        (``adapt_quantile``) ``texture.adapt_quantile``, unless the overrides set them.
 
     Raises
     ------
@@ -308,6 +309,9 @@ def job_config(
     lik = likelihoods if likelihoods is not None else read_likelihoods()
     if lik.expand_margin is not None and "expand_margin" not in over.get("verify", {}):
         over = _merge(over, {"verify": {"expand_margin": lik.expand_margin}}, "")
+    if lik.adapt_quantile is not None and "adapt_quantile" not in over.get("texture", {}):
+        # texture adaptation's threshold is recorded with the fit of the per-part gammas it applies to
+        over = _merge(over, {"texture": {"adapt_quantile": lik.adapt_quantile}}, "")
     ppm = over.get("preprocess", {}).get("target_pixels_per_metre")
     if ppm is not None and "preprocess_pixels_per_metre" not in over.get("hypotheses", {}):
         # the scale hypothesis generation assumes follows the pre-processing's unless set apart

@@ -37,6 +37,10 @@ class Likelihoods:
         acquired earlier in the sequence; None when not fitted.
     expand_margin : float or None
         The clustering threshold chosen by cross-validation (nats), None when not fitted.
+    adapt_quantile : float or None
+        Texture adaptation's threshold (``st-det-pred``): a part adapts from a pose whose part fits at least
+        as well as this quantile of the true pose's part distance (the fitted ``parts`` gammas;
+        :func:`services.texture.part_thresholds`). None: not recorded (the configuration's default).
     provenance : dict
         What it was fitted on and how (data, sequences, frames, command, date, cross-validation).
     """
@@ -46,8 +50,11 @@ class Likelihoods:
     texture: Gamma | None = None
     expand_margin: float | None = None
     provenance: dict[str, Any] = field(default_factory=dict)
+    adapt_quantile: float | None = None
 
     def __post_init__(self) -> None:
+        if self.adapt_quantile is not None and not 0 < self.adapt_quantile < 1:
+            raise ValueError(f"adapt_quantile must lie in (0, 1), got {self.adapt_quantile!r}")
         if set(self.parts) != set(PART_GROUPS):
             raise ValueError(f"likelihood parts must be {', '.join(PART_GROUPS)}, got {', '.join(self.parts)}")
 
@@ -82,6 +89,7 @@ class Likelihoods:
             "parts": {k: g.to_dict() for k, g in self.parts.items()},
             "texture": None if self.texture is None else self.texture.to_dict(),
             "expand_margin": self.expand_margin,
+            "adapt_quantile": self.adapt_quantile,
             "provenance": self.provenance,
         }
 
@@ -95,12 +103,14 @@ class Likelihoods:
         if not isinstance(parts, dict):
             raise ValueError("likelihoods need a 'parts' object")
         margin = d.get("expand_margin")
+        quantile = d.get("adapt_quantile")
         return cls(
             shape=Gamma.from_dict(d.get("shape")),
             parts={k: Gamma.from_dict(v) for k, v in parts.items()},
             texture=None if d.get("texture") is None else Gamma.from_dict(d["texture"]),
             expand_margin=None if margin is None else float(margin),
             provenance=dict(d.get("provenance") or {}),
+            adapt_quantile=None if quantile is None else float(quantile),
         )
 
 

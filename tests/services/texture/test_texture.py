@@ -188,3 +188,20 @@ def test_track_texture_remembers_the_last_frames():
     np.testing.assert_array_equal(t.frames, [2, 3, 4, 5, 6])
     assert len(t.part_ll) == 5 and t.part_ll[0][0, 0] == 2.0
     assert t.thresholds.shape == (5, 3)
+
+
+def test_the_adaptation_quantile_travels_with_the_likelihoods_into_the_job_configuration():
+    from services.io.likelihoods import read_likelihoods
+    from services.pipeline.config import job_config
+    from services.verify.likelihood import Likelihoods
+
+    base = read_likelihoods()
+    lik = Likelihoods(base.shape, base.parts, base.texture, base.expand_margin, base.provenance, 0.3)
+    back = Likelihoods.from_dict(lik.to_dict())
+    assert back.adapt_quantile == 0.3 and Likelihoods.from_dict(base.to_dict()).adapt_quantile is None
+    assert job_config("st-det-pred", likelihoods=lik).texture.adapt_quantile == 0.3
+    assert (
+        job_config("st-det-pred", {"texture": {"adapt_quantile": 0.7}}, likelihoods=lik).texture.adapt_quantile == 0.7
+    )
+    with pytest.raises(ValueError, match="adapt_quantile must lie in"):
+        Likelihoods(base.shape, base.parts, adapt_quantile=1.5)
