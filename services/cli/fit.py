@@ -69,6 +69,24 @@ def register(sub: Any) -> None:
     f.add_argument("--no-progress", action="store_true")
     f.set_defaults(handler=_fit_likelihoods)
 
+    t = fsub.add_parser(
+        "texture",
+        help="refit the texture gamma from textures adapted along estimated trajectories of training sequences",
+        description=(
+            "Run stage 1 and st-det-pred's stage 2 on training sequences (groundtruth_angles.json required); each "
+            "frame, measure the true pose's texture distance per camera under each track's adapted texture, fit "
+            "the texture gamma by maximum likelihood and write --likelihoods (default: the packaged fit) with it "
+            "replaced to --out. Only training data (as fit likelihoods)."
+        ),
+    )
+    t.add_argument("--data", action="append", required=True, metavar="DIR", help="a sequence or a folder of them")
+    t.add_argument("--library", required=True, metavar="DIR", help="exemplar library")
+    t.add_argument("--likelihoods", metavar="FILE", help="the fit whose texture gamma is replaced (default packaged)")
+    t.add_argument("--out", required=True, metavar="FILE")
+    t.add_argument("--frames", type=int, default=None, metavar="N", help="the first N frames of each sequence")
+    t.add_argument("--allow-unlabelled", action="store_true")
+    t.set_defaults(handler=_fit_texture)
+
     m = fsub.add_parser(
         "motion",
         help="fit the motion model (Eq. 10) and the root's Kalman process noise on the training clips",
@@ -238,6 +256,49 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
             f"top-1 {h['top1_error_cm']:.1f} cm vs {h['exhaustive_top1_error_cm']:.1f} cm exhaustive, "
             f"agreement {h['agreement']:.2f}, speed-up {h['speedup']:.2f}x"
         )
+    return 0
+
+
+def _fit_texture(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from services.hypotheses import load_library
+    from services.io.likelihoods import read_likelihoods, write_likelihoods
+    from services.pipeline.config import LibraryRef, job_config
+    from services.pipeline.fitting import collect_trajectory_texture
+    from services.verify.gamma import fit_gamma
+
+    folders = sequence_folders(args.data)
+    for f in folders:
+        check_training(f, args.allow_unlabelled)
+    base = read_likelihoods(args.likelihoods) if args.likelihoods else read_likelihoods()
+    library = load_library(args.library)
+    config = job_config("st-det-pred", library=LibraryRef(str(args.library), library.content_hash), likelihoods=base)
+    samples: list[float] = []
+    start = time.perf_counter()
+    person_frames = sum(collect_trajectory_texture(f, config, library, samples, args.frames) for f in folders)
+    x = np.asarray(samples)
+    if x.size < 2:
+        raise CliError(f"only {x.size} texture samples: give more training frames")
+    gamma = fit_gamma(np.maximum(x, 1e-3))
+    provenance = dict(base.provenance)
+    provenance["texture_refit"] = {
+        "command": "posetrellis fit texture " + " ".join(shlex.quote(a) for a in sys.argv[3:]),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "sequences": [f.name for f in folders],
+        "person_frames": person_frames,
+        "samples": int(x.size),
+        "library": {"path": str(Path(args.library).resolve()), "content_hash": library.content_hash},
+        "before": None if base.texture is None else base.texture.to_dict(),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    write_likelihoods(replace(base, texture=gamma, provenance=provenance), args.out)
+    print(
+        f"texture per camera, along estimated trajectories: k={gamma.k:.3f} theta={gamma.theta:.4f} "
+        f"(mean {gamma.mean:.3f}, n={gamma.n}, {person_frames} person-frames) -> {args.out}"
+    )
+    if base.texture is not None:
+        print(f"  before: k={base.texture.k:.3f} theta={base.texture.theta:.4f} (mean {base.texture.mean:.3f})")
     return 0
 
 

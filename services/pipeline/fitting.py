@@ -25,7 +25,7 @@ from services.io.files import FormatError
 from services.io.sequence import open_sequence, read_true_poses
 from services.pipeline.config import PipelineConfig
 from services.pipeline.evaluate import match_people
-from services.pipeline.frames import sequence_frames
+from services.pipeline.frames import sequence_backgrounds, sequence_frames
 from services.verify import GROUPS, Measurer, acquire_texture, leader_clusters, observe
 from services.verify.fit import TrainingSamples
 
@@ -132,3 +132,64 @@ def _measure_candidates(
     labels, leaders = leader_clusters(joints, config.verify.cluster_radius_m)
     err = joint_distance(joints, forward_kinematics(angles, root)[0]) * 100.0
     return CandidateDistances(name, d.views, err, labels, leaders)
+
+
+def collect_trajectory_texture(
+    path: str | Path,
+    config: PipelineConfig,
+    library: Library,
+    out: list[float],
+    frames: int | None = None,
+    match_radius_m: float = 0.5,
+    progress: Callable[[int], None] | None = None,
+) -> int:
+    """Add one training sequence's texture distances of the true pose under the textures adapted along the
+    estimated trajectories (``st-det-pred``'s stage 2 over stage 1's detections), one per camera.
+
+    Each frame, before the stage adapts it, each track's texture measures ``D_t`` of the true pose of the
+    person its track matches (by root, within ``match_radius_m``). Returns the person-frames measured.
+    """
+    from services.pipeline.config import job_chunks
+    from services.pipeline.stages import detect_chunk
+    from services.pipeline.temporal import TemporalStage, track_texture_model
+    from services.verify import observations
+
+    if not config.textured:
+        raise ValueError(f"configuration {config.name!r} adapts no texture")
+    truth = read_true_poses(path)
+    if truth is None:
+        raise FormatError(f"{path}: no groundtruth_angles.json (the true poses are needed to fit likelihoods)")
+    measured = 0
+    with open_sequence(path) as seq:
+        wanted = set(seq.indices[:frames] if frames else seq.indices)
+        backgrounds = sequence_backgrounds(seq)
+        stage = TemporalStage(config, seq.rig, None, None, seq.read_frame)
+        for chunk in job_chunks(seq.indices, config):
+            chunk = [i for i in chunk if i in wanted]
+            if not chunk:
+                continue
+            for ob in detect_chunk(seq.read_frame, seq.rig, chunk, seq.indices, config, backgrounds, library):
+                before = {t.id: t.texture for t in stage.state.tracks if t.texture is not None}
+                stage.step(ob)
+                people = truth.people(ob.index)
+                pids = sorted(people)
+                true_roots = np.array([people[i][1] for i in pids]).reshape(-1, 3)
+                for t in stage.state.tracks:
+                    if t.last_seen != ob.index or stage.grid is None:
+                        continue
+                    model = track_texture_model(before.get(t.id), stage.grid, config)
+                    person = next((p for p in ob.people if np.array_equal(p.position, t.root)), None)
+                    if model is None or person is None or person.evidence is None:
+                        continue
+                    pairs = match_people(t.root[None], true_roots, match_radius_m)
+                    if not pairs:
+                        continue
+                    angles, root = people[pids[pairs[0][1]]]
+                    obs = observations(person.evidence, seq.rig, config.verify, stage.images(ob.index))
+                    d = stage.measurer.measure(obs, angles[None], root[None], model, shape=False)
+                    if d.texture is not None:
+                        out.extend(float(x) for x in d.texture[0] if np.isfinite(x))
+                        measured += 1
+            if progress is not None:
+                progress(len(chunk))
+    return measured
