@@ -205,3 +205,26 @@ def test_the_adaptation_quantile_travels_with_the_likelihoods_into_the_job_confi
     )
     with pytest.raises(ValueError, match="adapt_quantile must lie in"):
         Likelihoods(base.shape, base.parts, adapt_quantile=1.5)
+
+
+def test_the_debug_pictures_show_unknown_texels_white():
+    from services.texture.figures import model_views, texture_maps
+
+    grid = texel_grid(DEFAULT_BODY, 4, 6)
+    t = TrackTexture.empty(len(grid))
+    known = grid.part == 0
+    t = TrackTexture(
+        np.where(known[:, None], np.full((len(grid), 3), 1 / 3), 0.0),
+        np.where(known, 1e-3, np.inf),
+        t.last_adapted,
+        t.frames,
+        (),
+        t.thresholds,
+    )
+    maps = texture_maps(grid, [TrackTexture.empty(len(grid)), t], texel_px=2)
+    assert maps.shape == (2 * (4 * 2 + 4), 9 * (6 * 2 + 4), 3)
+    assert (maps[2:10, 2:14] == 255).all(), "the first texture knows nothing"
+    assert (maps[14:22, 2:14] == 128).all(), "the known torso texels at mid-grey"
+    assert (maps[14:22, 18:30] == 255).all(), "the unknown neck texels white"
+    views = model_views(grid, t, POSE, ROOT, views=2, size=(60, 40))
+    assert views.shape == (60, 80, 3) and (views == 255).any() and (views == 128).any()
