@@ -53,6 +53,7 @@ def bench_temporal(
     frames: int | None = None,
     progress: bool = True,
     data: str | os.PathLike[str] | None = None,
+    likelihoods: str | os.PathLike[str] | None = None,
 ) -> BenchReport:
     """Run stage 1 once per sequence and each configuration's stage 2 on its observations.
 
@@ -71,6 +72,8 @@ def bench_temporal(
         temporal parameter set.
     frames : int, optional
         Only the first ``frames`` frames of each sequence (default: all of them).
+    likelihoods : path, optional
+        A likelihoods fit other than the packaged one (``posetrellis fit likelihoods``, ``fit texture``).
     """
     from tqdm import tqdm
 
@@ -87,6 +90,9 @@ def bench_temporal(
     unknown = [c for c in configs if c not in ("single", *TEMPORAL_NAMES)]
     if unknown:
         raise ValueError(f"bench temporal compares single, s-det and s-det-pred; got {', '.join(unknown)}")
+    from services.io.likelihoods import read_likelihoods
+
+    lik = read_likelihoods(likelihoods) if likelihoods is not None else None
     lib = load_library(library)
     ref = LibraryRef(str(library), lib.content_hash)
     over = {"temporal": dict(temporal)} if temporal else None
@@ -96,7 +102,7 @@ def bench_temporal(
         for v in values:
             t = {**dict(temporal or {}), key: v}
             variants.append((f"{base} {key}={v}", base, {"temporal": t}))
-    detect_config = job_config("s-det", over, library=ref)
+    detect_config = job_config("s-det", over, library=ref, likelihoods=lik)
     rows: dict[str, list[Any]] = {label: [] for label, _, _ in variants}
     evals: dict[str, list[Any]] = {label: [] for label, _, _ in variants}
     seconds: dict[str, float] = dict.fromkeys(rows, 0.0)
@@ -131,7 +137,7 @@ def bench_temporal(
             n_frames += len(indices)
             seq_row: dict[str, Any] = {"sequence": path.name, "frames": len(indices), "kind": data_kind(path)}
             for label, name, o in variants:
-                config = job_config(name, o, library=ref)
+                config = job_config(name, o, library=ref, likelihoods=lik)
                 stage = stage_two(config, seq.rig, gt.people, read_frame=seq.read_frame)
                 t1 = time.process_time()
                 steps = [stage.step(obs) for obs in observations]
@@ -183,6 +189,7 @@ def bench_temporal(
         "library": {"path": str(library), "content_hash": lib.content_hash},
         "data_kinds": sorted(kinds),
         "temporal": dict(temporal or {}),
+        "likelihoods": None if likelihoods is None else str(likelihoods),
         "sweep": {k: list(v) for k, v in (sweep or {}).items()},
         "errors": {
             label: {

@@ -46,6 +46,7 @@ def register_bench(bsub: Any) -> None:
         help="extra rows of the last temporal configuration with KEY set to each value; repeatable",
     )
     p.add_argument("--frames", type=int, default=None, help="only the first N frames of each sequence (default all)")
+    p.add_argument("--likelihoods", metavar="FILE", help="a likelihoods fit other than the packaged one")
     p.add_argument("--json", metavar="FILE", help="also write the figures to FILE as JSON")
     p.add_argument("--no-progress", action="store_true")
     p.set_defaults(handler=_bench)
@@ -78,5 +79,6 @@ def _bench(args: argparse.Namespace) -> int:
         frames=args.frames,
         progress=not args.no_progress,
         data=args.data,
+        likelihoods=args.likelihoods,
     )
     return emit(report, args.json)
