@@ -46,6 +46,14 @@ def register(sub: Any) -> None:
         "--texture-lag", type=int, default=5, metavar="L", help="texture acquired L frames earlier (default 5)"
     )
     f.add_argument(
+        "--adapt-quantile",
+        type=float,
+        default=0.5,
+        metavar="Q",
+        help="texture adaptation threshold recorded with the per-part gammas: a part adapts from a pose that fits "
+        "at least as well as this quantile of the true poses' part distances (default 0.5)",
+    )
+    f.add_argument(
         "--tolerance-cm", type=float, default=0.5, help="clustering may cost at most this top-1 error (default 0.5)"
     )
     f.add_argument(
@@ -60,6 +68,24 @@ def register(sub: Any) -> None:
     )
     f.add_argument("--no-progress", action="store_true")
     f.set_defaults(handler=_fit_likelihoods)
+
+    t = fsub.add_parser(
+        "texture",
+        help="refit the texture gamma from textures adapted along estimated trajectories of training sequences",
+        description=(
+            "Run stage 1 and st-det-pred's stage 2 on training sequences (groundtruth_angles.json required); each "
+            "frame, measure the true pose's texture distance per camera under each track's adapted texture, fit "
+            "the texture gamma by maximum likelihood and write --likelihoods (default: the packaged fit) with it "
+            "replaced to --out. Only training data (as fit likelihoods)."
+        ),
+    )
+    t.add_argument("--data", action="append", required=True, metavar="DIR", help="a sequence or a folder of them")
+    t.add_argument("--library", required=True, metavar="DIR", help="exemplar library")
+    t.add_argument("--likelihoods", metavar="FILE", help="the fit whose texture gamma is replaced (default packaged)")
+    t.add_argument("--out", required=True, metavar="FILE")
+    t.add_argument("--frames", type=int, default=None, metavar="N", help="the first N frames of each sequence")
+    t.add_argument("--allow-unlabelled", action="store_true")
+    t.set_defaults(handler=_fit_texture)
 
     m = fsub.add_parser(
         "motion",
@@ -148,6 +174,8 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
 
     if args.stride < 1 or args.texture_lag < 1 or (args.frames is not None and args.frames < 1):
         raise CliError("--stride, --texture-lag and --frames must be at least 1")
+    if not 0 < args.adapt_quantile < 1:
+        raise CliError(f"--adapt-quantile must lie in (0, 1), got {args.adapt_quantile}")
     verify = VerifyConfig.from_dict(parse_sets(args.set))
     folders = sequence_folders(args.data)
     for f in folders:
@@ -198,7 +226,7 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
         margin = cv["margin"]
         provenance["library"] = {"path": str(Path(args.library).resolve()), "content_hash": library.content_hash}
         provenance["cross_validation"] = cv
-    fitted = Likelihoods(fitted.shape, fitted.parts, fitted.texture, margin, provenance)
+    fitted = Likelihoods(fitted.shape, fitted.parts, fitted.texture, margin, provenance, args.adapt_quantile)
     write_likelihoods(fitted, args.out)
     print(
         f"fitted on {out.person_frames} person-frames of {len(out.sequences)} sequences "
@@ -213,6 +241,13 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
     if fitted.texture is not None:
         t = fitted.texture
         print(f"  texture per camera: k={t.k:.3f} theta={t.theta:.4f} (mean {t.mean:.3f}, n={t.n})")
+    from services.texture import part_thresholds
+
+    thr = part_thresholds(fitted.parts, 3, args.adapt_quantile)
+    print(
+        f"  texture adaptation: quantile {args.adapt_quantile:g} of the true pose's part fit; per observation with "
+        "3 cameras: " + ", ".join(f"{g} {t:.2f} nats" for g, t in zip(fitted.parts, thr, strict=True))
+    )
     if margin is not None:
         h = provenance["cross_validation"]["held_out"]
         print(
@@ -221,6 +256,49 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
             f"top-1 {h['top1_error_cm']:.1f} cm vs {h['exhaustive_top1_error_cm']:.1f} cm exhaustive, "
             f"agreement {h['agreement']:.2f}, speed-up {h['speedup']:.2f}x"
         )
+    return 0
+
+
+def _fit_texture(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from services.hypotheses import load_library
+    from services.io.likelihoods import read_likelihoods, write_likelihoods
+    from services.pipeline.config import LibraryRef, job_config
+    from services.pipeline.fitting import collect_trajectory_texture
+    from services.verify.gamma import fit_gamma
+
+    folders = sequence_folders(args.data)
+    for f in folders:
+        check_training(f, args.allow_unlabelled)
+    base = read_likelihoods(args.likelihoods) if args.likelihoods else read_likelihoods()
+    library = load_library(args.library)
+    config = job_config("st-det-pred", library=LibraryRef(str(args.library), library.content_hash), likelihoods=base)
+    samples: list[float] = []
+    start = time.perf_counter()
+    person_frames = sum(collect_trajectory_texture(f, config, library, samples, args.frames) for f in folders)
+    x = np.asarray(samples)
+    if x.size < 2:
+        raise CliError(f"only {x.size} texture samples: give more training frames")
+    gamma = fit_gamma(np.maximum(x, 1e-3))
+    provenance = dict(base.provenance)
+    provenance["texture_refit"] = {
+        "command": "posetrellis fit texture " + " ".join(shlex.quote(a) for a in sys.argv[3:]),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "sequences": [f.name for f in folders],
+        "person_frames": person_frames,
+        "samples": int(x.size),
+        "library": {"path": str(Path(args.library).resolve()), "content_hash": library.content_hash},
+        "before": None if base.texture is None else base.texture.to_dict(),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    write_likelihoods(replace(base, texture=gamma, provenance=provenance), args.out)
+    print(
+        f"texture per camera, along estimated trajectories: k={gamma.k:.3f} theta={gamma.theta:.4f} "
+        f"(mean {gamma.mean:.3f}, n={gamma.n}, {person_frames} person-frames) -> {args.out}"
+    )
+    if base.texture is not None:
+        print(f"  before: k={base.texture.k:.3f} theta={base.texture.theta:.4f} (mean {base.texture.mean:.3f})")
     return 0
 
 

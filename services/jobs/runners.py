@@ -198,7 +198,12 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
     try:
         true = read_true_poses(seq.root) if config.particle_filter else None
         stage = stage_two(
-            config, seq.rig, gt.people if gt is not None else None, state, true.people if true is not None else None
+            config,
+            seq.rig,
+            gt.people if gt is not None else None,
+            state,
+            true.people if true is not None else None,
+            seq.read_frame,
         )
     except ValueError as exc:
         raise JobFailed(str(exc)) from exc

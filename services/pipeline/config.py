@@ -33,6 +33,7 @@ from services.preprocess.config import PreprocessConfig
 from services.preprocess.pipeline import chunk_bounds as preprocess_chunk_bounds
 from services.temporal.config import TemporalConfig
 from services.temporal.motion import MotionModel
+from services.texture.config import TextureConfig
 from services.validation import ConfigError, check_fields, from_mapping, need, to_mapping
 from services.verify.config import VerifyConfig
 from services.verify.likelihood import Likelihoods
@@ -42,7 +43,16 @@ CONFIG_NAMES: tuple[str, ...] = ("single", "s-det", "s-det-pred", "st-det-pred",
 TEMPORAL_NAMES: tuple[str, ...] = ("s-det", "s-det-pred", "st-det-pred")
 """The configurations whose stage 2 is the List Viterbi (they need a library and the motion model)."""
 
-AVAILABLE_STAGES: tuple[str, ...] = ("preprocess", "hypotheses", "verify", "track", "temporal", "predictions", "papf")
+AVAILABLE_STAGES: tuple[str, ...] = (
+    "preprocess",
+    "hypotheses",
+    "verify",
+    "track",
+    "temporal",
+    "predictions",
+    "texture",
+    "papf",
+)
 """Pipeline stages implemented so far, in order; later stages (temporal, texture) plug in
 between without changing the task graph. ``hypotheses`` and ``verify`` run when a library is configured."""
 
@@ -124,6 +134,8 @@ class PipelineConfig:
     """The motion model (``posetrellis fit motion``, Eq. 10); default the packaged fit, stored in full."""
     papf: PapfConfig = field(default_factory=PapfConfig)
     """The particle filter baseline (used by ``papf``)."""
+    texture: TextureConfig = field(default_factory=TextureConfig)
+    """Texture adaptation (used by ``st-det-pred``)."""
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -179,6 +191,11 @@ class PipelineConfig:
         """Whether stage 2 is the particle filter baseline (``papf``; stage 1 keeps the evidence without a library)."""
         return "papf" in _NEEDS[self.name]
 
+    @property
+    def textured(self) -> bool:
+        """Whether texture is adapted and verified against (``st-det-pred``)."""
+        return "texture" in _NEEDS[self.name] and self.texture.adapt_texture
+
     def check_available(self) -> None:
         """Raise ``ValueError`` if this configuration needs stages that do not exist yet, or a library it lacks."""
         missing = [s for s in _NEEDS[self.name] if s not in AVAILABLE_STAGES]
@@ -233,7 +250,16 @@ class PipelineConfig:
         )
 
 
-OVERRIDABLE: tuple[str, ...] = ("preprocess", "track", "hypotheses", "keep_candidates", "verify", "temporal", "papf")
+OVERRIDABLE: tuple[str, ...] = (
+    "preprocess",
+    "track",
+    "hypotheses",
+    "keep_candidates",
+    "verify",
+    "temporal",
+    "papf",
+    "texture",
+)
 """Top-level keys of a configuration that :func:`job_config` overrides may set (nested objects merge)."""
 
 
@@ -275,7 +301,8 @@ def job_config(
         The exemplar library (its path and content hash); None: people only.
     likelihoods : Likelihoods, optional
         A fit other than the packaged one. Its cross-validated clustering threshold
-        (``expand_margin``) becomes ``verify.expand_margin`` unless the overrides set that.
+        (``expand_margin``) becomes ``verify.expand_margin`` and its adaptation threshold
+        (``adapt_quantile``) ``texture.adapt_quantile``, unless the overrides set them.
 
     Raises
     ------
@@ -290,7 +317,7 @@ def job_config(
         raise ConfigError(
             f"unknown configuration parameter(s): {', '.join(unknown)}; overrides may set {', '.join(OVERRIDABLE)}"
         )
-    for key in ("preprocess", "track", "hypotheses", "verify", "temporal", "papf"):
+    for key in ("preprocess", "track", "hypotheses", "verify", "temporal", "papf", "texture"):
         if key in over and not isinstance(over[key], Mapping):
             raise ConfigError(f"{key} must be an object of parameters, got {over[key]!r}")
     if chunk_size is not None:
@@ -298,6 +325,9 @@ def job_config(
     lik = likelihoods if likelihoods is not None else read_likelihoods()
     if lik.expand_margin is not None and "expand_margin" not in over.get("verify", {}):
         over = _merge(over, {"verify": {"expand_margin": lik.expand_margin}}, "")
+    if lik.adapt_quantile is not None and "adapt_quantile" not in over.get("texture", {}):
+        # texture adaptation's threshold is recorded with the fit of the per-part gammas it applies to
+        over = _merge(over, {"texture": {"adapt_quantile": lik.adapt_quantile}}, "")
     ppm = over.get("preprocess", {}).get("target_pixels_per_metre")
     if ppm is not None and "preprocess_pixels_per_metre" not in over.get("hypotheses", {}):
         # the scale hypothesis generation assumes follows the pre-processing's unless set apart

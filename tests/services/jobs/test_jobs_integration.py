@@ -216,7 +216,7 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     assert comparable(doc) == comparable(reference)
 
 
-def test_run_refuses_configurations_that_do_not_exist_yet(tmp_path, scene):
+def test_run_refuses_a_configuration_without_what_it_needs(tmp_path, scene):
     env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
     cmd = [
         sys.executable,
@@ -231,7 +231,7 @@ def test_run_refuses_configurations_that_do_not_exist_yet(tmp_path, scene):
     ]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
-    assert done.stderr.strip().count("\n") == 0 and "not available yet" in done.stderr
+    assert done.stderr.strip().count("\n") == 0 and "needs an exemplar library" in done.stderr
     assert not (tmp_path / "r.json").exists()
 
 
