@@ -89,7 +89,7 @@ def bench_temporal(
         raise ValueError("no sequences to run")
     unknown = [c for c in configs if c not in ("single", *TEMPORAL_NAMES)]
     if unknown:
-        raise ValueError(f"bench temporal compares single, s-det and s-det-pred; got {', '.join(unknown)}")
+        raise ValueError(f"bench temporal compares single, s-det, s-det-pred and st-det-pred; got {', '.join(unknown)}")
     from services.io.likelihoods import read_likelihoods
 
     lik = read_likelihoods(likelihoods) if likelihoods is not None else None

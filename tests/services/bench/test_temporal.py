@@ -50,6 +50,6 @@ def test_the_command_writes_its_json_and_refuses_bad_input(scene, tiny_library_p
     assert (
         main(["bench", "temporal", "--data", str(scene), "--library", str(tiny_library_path), "--configs", "papf"]) == 2
     )
-    assert "bench temporal compares single, s-det and s-det-pred" in capsys.readouterr().err
+    assert "bench temporal compares single, s-det, s-det-pred and st-det-pred" in capsys.readouterr().err
     assert main([*argv, "--sweep", "window"]) == 2
     assert "--sweep expects KEY=V1,V2" in capsys.readouterr().err
