@@ -17,17 +17,23 @@ frame (z up) and ``zup2yup`` then reorders each marker's columns ``X->Y, Y->Z, Z
 file holds ``(Y, Z, X)`` of the world point. :func:`pose2sim_yup_to_zup` undoes that
 (``read_trc(..., z_up=True)``); projecting the demo's markers through its calibration with and
 without it (``tests/services/calibration/test_convert.py``) shows which one lands on the person.
+
+:func:`write_result_trc` writes a job's result the same way (y up as Pose2Sim and OpenSim expect,
+:func:`zup_to_pose2sim_yup`), so that ``read_trc(path, z_up=True)`` gives back our world frame.
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from services.body.model import JOINT_NAMES
 from services.io.files import FormatError
 
 FloatArray = NDArray[np.float64]
@@ -80,10 +86,146 @@ def pose2sim_yup_to_zup(points: ArrayLike) -> FloatArray:
     ----------
     points : (..., 3) float array
     """
+    return _columns(points, [2, 0, 1])
+
+
+def _columns(points: ArrayLike, order: list[int]) -> FloatArray:
     arr = np.asarray(points, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != 3:
         raise ValueError(f"points must have shape (..., 3), got {arr.shape}")
-    return arr[..., [2, 0, 1]].copy()
+    return arr[..., order].copy()
+
+
+def zup_to_pose2sim_yup(points: ArrayLike) -> FloatArray:
+    """The z-up world frame to Pose2Sim's y-up TRC axes: ``(X', Y', Z') = (Y, Z, X)``, the inverse of
+    :func:`pose2sim_yup_to_zup`.
+
+    Parameters
+    ----------
+    points : (..., 3) float array
+    """
+    return _columns(points, [1, 2, 0])
+
+
+def format_trc(
+    points: ArrayLike,
+    markers: tuple[str, ...],
+    frames: ArrayLike,
+    rate: float,
+    name: str = "result.trc",
+) -> str:
+    """The text of a ``.trc`` file in metres (the module docstring's layout, Pose2Sim's header).
+
+    Parameters
+    ----------
+    points : (F, M, 3) float array, metres, in the file's axes; NaN is written as empty fields
+    markers : M marker names (no tabs)
+    frames : (F,) int array, the ``Frame#`` column; ``Time`` is ``frame / rate``
+    rate : float, Hz
+    name : str, the file name written into the first line
+    """
+    P = np.asarray(points, dtype=np.float64)
+    idx = np.asarray(frames)
+    if P.ndim != 3 or P.shape[1:] != (len(markers), 3):
+        raise ValueError(f"points must have shape (F, {len(markers)}, 3), got {P.shape}")
+    if idx.shape != (P.shape[0],):
+        raise ValueError(f"frames must have shape ({P.shape[0]},), got {idx.shape}")
+    if not (np.isfinite(rate) and rate > 0):
+        raise ValueError(f"rate must be a positive number of Hz, got {rate!r}")
+    if any("\t" in m or not m.strip() for m in markers):
+        raise ValueError("marker names must be non-empty and hold no tabs")
+    n = P.shape[0]
+    lines = [
+        f"PathFileType\t4\t(X/Y/Z)\t{name}",
+        "DataRate\tCameraRate\tNumFrames\tNumMarkers\tUnits\tOrigDataRate\tOrigDataStartFrame\tOrigNumFrames",
+        f"{rate:g}\t{rate:g}\t{n}\t{len(markers)}\tm\t{rate:g}\t{int(idx[0]) if n else 0}\t{n}",
+        "Frame#\tTime\t" + "\t\t\t".join(markers) + "\t\t",
+        "\t\t" + "\t".join(f"X{i + 1}\tY{i + 1}\tZ{i + 1}" for i in range(len(markers))),
+        "",
+    ]
+    for f in range(n):
+        vals = ["" if not np.isfinite(v) else f"{v:.6f}" for v in P[f].ravel()]
+        lines.append("\t".join([str(int(idx[f])), f"{int(idx[f]) / rate:.6f}", *vals]))
+    return "\n".join(lines) + "\n"
+
+
+def result_tracks(
+    result_doc: Mapping[str, Any], smoothed: bool = False
+) -> tuple[NDArray[np.int64], dict[int, FloatArray], float]:
+    """Every person's 8 joints per frame of a result document (``posetrellis run --out``).
+
+    Returns
+    -------
+    frames : (F,) int array, the result's frame indices
+    tracks : dict person id -> (F, 8, 3) float array, metres, world frame; NaN where the person has
+        no answer with a pose in a frame
+    fps : float, the sequence's frame rate
+
+    Raises
+    ------
+    ValueError
+        If the document is not a result document or holds no pose at all (a job run without a library).
+    """
+    if not isinstance(result_doc, Mapping) or not isinstance(result_doc.get("frames"), list):
+        raise ValueError("not a result document: it needs a 'frames' list (posetrellis run --out RESULT.json)")
+    try:
+        fps = float(result_doc["sequence"]["fps"])
+    except (KeyError, TypeError, ValueError):
+        raise ValueError("not a result document: it needs sequence.fps") from None
+    if not (np.isfinite(fps) and fps > 0):
+        raise ValueError(f"the result's sequence.fps must be positive, got {fps!r}")
+    frames = np.array([int(f["index"]) for f in result_doc["frames"]], dtype=np.int64)
+    tracks: dict[int, FloatArray] = {}
+    for k, frame in enumerate(result_doc["frames"]):
+        for person in frame.get("people") or ():
+            answer = person.get("smoothed") if smoothed else person
+            joints = None if answer is None else answer.get("joints")
+            if joints is None:
+                continue
+            pid = int(person["id"])
+            if pid not in tracks:
+                tracks[pid] = np.full((len(frames), len(JOINT_NAMES), 3), np.nan)
+            try:
+                tracks[pid][k] = [joints[n] for n in JOINT_NAMES]
+            except (KeyError, TypeError, ValueError):
+                raise ValueError(
+                    f"frame {frame['index']}, person {pid}: joints must name {', '.join(JOINT_NAMES)} with 3 "
+                    "coordinates each"
+                ) from None
+    if not tracks:
+        what = "smoothed poses" if smoothed else "poses"
+        raise ValueError(f"the result holds no {what} (a job without --library finds and tracks people only)")
+    return frames, dict(sorted(tracks.items())), fps
+
+
+def write_result_trc(result_doc: dict[str, Any], *, smoothed: bool = False, name: str = "result.trc") -> str:
+    """A job's result as the text of an OpenSim / Pose2Sim ``.trc`` file.
+
+    Our 8 joints (:data:`services.body.model.JOINT_NAMES`) are the markers, named as they are when
+    the result holds one person and ``p<id>_<joint>`` for each person when it holds several; metres;
+    y up in Pose2Sim's axes (:func:`zup_to_pose2sim_yup`: the file's ``(X, Y, Z)`` are the world's
+    ``(y, z, x)``); ``Frame#`` is the sequence's frame index and ``Time`` is ``index / fps``; a frame
+    without an answer for a person leaves that person's fields empty. ``read_trc(path, z_up=True)``
+    gives back the joints in the world frame.
+
+    Parameters
+    ----------
+    result_doc : dict, the result document (docs/formats.md)
+    smoothed : bool, write the temporal configurations' smoothed answers instead of the on-line ones
+    name : str, the file name written into the header
+
+    Raises
+    ------
+    ValueError
+        If it is not a result document or holds no pose.
+    """
+    frames, tracks, fps = result_tracks(result_doc, smoothed)
+    if len(tracks) == 1:
+        markers = JOINT_NAMES
+    else:
+        markers = tuple(f"p{pid}_{j}" for pid in tracks for j in JOINT_NAMES)
+    points = np.concatenate([zup_to_pose2sim_yup(t) for t in tracks.values()], axis=1)
+    return format_trc(points, markers, frames, fps, name)
 
 
 def _float(field: str, where: str) -> float:
