@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import re
 import sys
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
@@ -36,6 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.bench.report import BenchReport
+from services.io.pose2sim import is_pose2sim_project
 from services.preprocess import PreprocessConfig
 
 _ARCHIVES = (".zip", ".tar.gz", ".tgz", ".tar")
@@ -89,7 +89,7 @@ def bench_preprocess(
     rows = []
     try:
         for path in paths:
-            opener = _open_pose2sim(path, pose2sim_background) if _is_pose2sim(path) else _open_sequence(path)
+            opener = _open_pose2sim(path, pose2sim_background) if is_pose2sim_project(path) else _open_sequence(path)
             with opener as src:
                 rows.append(_evaluate(src, config, frames, match_radius))
     finally:
@@ -127,15 +127,6 @@ class _Source:
     notes: list[str] = field(default_factory=list)
 
 
-def _is_pose2sim(path: Path) -> bool:
-    return (
-        path.is_dir()
-        and (path / "Config.toml").is_file()
-        and (path / "calibration").is_dir()
-        and (path / "videos").is_dir()
-    )
-
-
 def _is_sequence(path: Path) -> bool:
     if path.is_file():
         return path.name.lower().endswith(_ARCHIVES)
@@ -158,7 +149,7 @@ def discover(data: str | os.PathLike[str]) -> list[Path]:
     path = Path(data)
     if not path.exists():
         raise FileNotFoundError("no such file or directory")
-    if _is_pose2sim(path) or _is_sequence(path):
+    if is_pose2sim_project(path) or _is_sequence(path):
         return [path]
     if not path.is_dir():
         raise ValueError("not a sequence folder or archive")
@@ -166,7 +157,7 @@ def discover(data: str | os.PathLike[str]) -> list[Path]:
         p
         for p in path.iterdir()
         if not p.name.startswith(".")
-        and (_is_pose2sim(p) or (p.is_dir() and _is_sequence(p)) or (p.is_file() and _is_sequence(p)))
+        and (is_pose2sim_project(p) or (p.is_dir() and _is_sequence(p)) or (p.is_file() and _is_sequence(p)))
     )
     if not found:
         raise ValueError("holds no sequence (a folder with calibration.json, or an archive of one)")
@@ -189,88 +180,35 @@ def _open_sequence(path: Path) -> Iterator[_Source]:
         )
 
 
-def _canonical(name: str) -> str:
-    return re.sub(r"[^a-z0-9]", "", name.lower())
-
-
-def fit_image(image: NDArray[np.uint8], width: int, height: int) -> NDArray[np.uint8]:
-    """An image resized and padded as :func:`services.calibration.convert.fit_to_video` models a video."""
-    import cv2
-
-    h, w = image.shape[:2]
-    if (w, h) == (width, height):
-        return image
-    s = min(width / w, height / h)
-    cw, ch = max(1, round(w * s)), max(1, round(h * s))
-    out = np.zeros((height, width, 3), dtype=np.uint8)
-    x0, y0 = (width - cw) // 2, (height - ch) // 2
-    out[y0 : y0 + ch, x0 : x0 + cw] = cv2.resize(image, (cw, ch), interpolation=cv2.INTER_AREA)
-    return out
-
-
 @contextlib.contextmanager
 def _open_pose2sim(path: Path, background: str = "none") -> Iterator[_Source]:
     """A Pose2Sim project as a source: TOML calibration fitted to the videos, TRC markers z-up.
 
     ``background="extrinsics"`` seeds the background models with the extrinsic calibration photos.
     """
-    import cv2
-
-    from services.calibration.convert import fit_to_video, read_toml
-    from services.geometry.camera import Rig
+    from services.io.pose2sim import extrinsic_backgrounds, read_pose2sim_project
     from services.io.sequence import Sequence
 
-    tomls = sorted((path / "calibration").glob("*.toml"))
-    if not tomls:
-        raise ValueError(f"{path}: no calibration/*.toml")
-    videos = {
-        _canonical(p.stem): p for p in sorted((path / "videos").iterdir()) if p.suffix.lower() in (".mp4", ".avi")
-    }
-    fps = None
-    rig0 = read_toml(tomls[0])
-    cams = []
-    video_of: dict[str, Path] = {}
-    counts = []
-    notes = []
-    for cam in rig0.cameras:
-        video = videos.get(_canonical(cam.name))
-        if video is None:
-            raise ValueError(f"{path}: no video for camera {cam.name!r} in videos/ ({', '.join(sorted(videos))})")
-        cap = cv2.VideoCapture(str(video))
-        w, h = int(cap.get(cv2.CAP_PROP_FRAME_WIDTH)), int(cap.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        counts.append(int(cap.get(cv2.CAP_PROP_FRAME_COUNT)))
-        fps = fps or float(cap.get(cv2.CAP_PROP_FPS)) or None
-        cap.release()
-        if (w, h) != cam.size:
-            notes.append(f"{cam.name}: video {w}x{h}, calibration {cam.width}x{cam.height}: fitted (fit_to_video)")
-        cams.append(fit_to_video(cam, w, h))
-        video_of[cam.name] = video
-    rig = Rig(cameras=tuple(cams), fps=fps)
+    # Pose2Sim's own TOML, as the figures in docs/benchmarks.md were made with it
+    project = read_pose2sim_project(path, prefer="toml")
+    rig = project.rig
+    video_of = {c.name: c.video for c in project.cameras}
+    notes = [f"{c.name}: {c.change} (fit_to_video)" for c in project.cameras if c.change]
     backgrounds: dict[str, list[NDArray[np.uint8]]] = {}
     if background == "extrinsics":
-        photos = {
-            _canonical(p.stem.removesuffix("_ext")): p
-            for p in sorted((path / "calibration" / "extrinsics").glob("*"))
-            if p.suffix.lower() in (".png", ".jpg", ".jpeg")
-        }
-        for cam in cams:
-            photo = photos.get(_canonical(cam.name))
-            img = cv2.imread(str(photo)) if photo is not None else None
-            if img is None:
-                raise ValueError(f"{path}: no extrinsic calibration photo for camera {cam.name!r}")
-            backgrounds[cam.name] = [fit_image(np.asarray(img, dtype=np.uint8), cam.width, cam.height)]
+        backgrounds = {name: [image] for name, image in extrinsic_backgrounds(project).items()}
         notes.append("background models seeded with the extrinsic calibration photos (people stand elsewhere in them)")
-    n = min(counts)
+    n = project.frames
     seq = Sequence(root=path, rig=rig, indices=list(range(n)), source="videos", _videos=video_of)
     markers = None
-    trcs = sorted(path.glob("reference_pose3d*/*.trc"))
-    if trcs:
+    if project.reference is not None:
         from services.io.trc import read_trc
 
-        plain = [t for t in trcs if "filt" not in t.name] or trcs
-        trc = read_trc(plain[0], z_up=True)
+        trc = read_trc(project.reference, z_up=True)
         markers = {m: trc.marker(m)[:n] for m in trc.markers}
-        notes.append(f"reference {plain[0].name} (Pose2Sim's own estimate, y-up converted to z-up; row k = frame k)")
+        notes.append(
+            f"reference {project.reference.name} (Pose2Sim's own estimate, y-up converted to z-up; row k = frame k)"
+        )
     try:
         yield _Source(
             name=path.name,

@@ -722,3 +722,16 @@ def fit_to_video(camera: Camera, width: int, height: int) -> Camera:
     K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5 + pad_x
     K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5 + pad_y
     return Camera(name=camera.name, width=width, height=height, K=K, dist=camera.dist, R=camera.R, t=camera.t)
+
+
+def fit_image(image: NDArray[np.uint8], width: int, height: int) -> NDArray[np.uint8]:
+    """An image resized and padded as :func:`services.calibration.convert.fit_to_video` models a video."""
+    h, w = image.shape[:2]
+    if (w, h) == (width, height):
+        return image
+    s = min(width / w, height / h)
+    cw, ch = max(1, round(w * s)), max(1, round(h * s))
+    out = np.zeros((height, width, 3), dtype=np.uint8)
+    x0, y0 = (width - cw) // 2, (height - ch) // 2
+    out[y0 : y0 + ch, x0 : x0 + cw] = cv2.resize(image, (cw, ch), interpolation=cv2.INTER_AREA)
+    return out

@@ -17,7 +17,7 @@ import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 from typing import NoReturn  # noqa: E402
 
-from services.cli import bench, calib, export, fit, inspect, jobs, synth  # noqa: E402
+from services.cli import bench, calib, export, fit, importer, inspect, jobs, synth  # noqa: E402
 from services.cli import library as library_cli  # noqa: E402
 from services.cli.errors import CliError  # noqa: E402
 
@@ -35,7 +35,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for module in (calib, inspect, bench, jobs, synth, library_cli, fit, export):
+    for module in (calib, inspect, bench, jobs, synth, library_cli, fit, export, importer):
         module.register(sub)
     return parser
 

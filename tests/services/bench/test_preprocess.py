@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from services.bench.preprocess import discover, fit_image, pooled, table_lines
+from services.bench.preprocess import discover, pooled, table_lines
+from services.calibration.convert import fit_image
 from services.io.calibration import write_calibration
 from tests.helpers.scenes import small_rig
 
