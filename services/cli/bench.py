@@ -26,6 +26,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_motion,
         bench_preprocess,
         bench_scale,
+        bench_table,
         bench_temporal,
         bench_trellis,
         bench_verify,
@@ -40,6 +41,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_trellis,
         bench_motion,
         bench_temporal,
+        bench_table,
     ]
 
 

@@ -113,20 +113,40 @@ def wait(
     TimeoutError
         If ``timeout`` seconds pass first.
     """
+    each = None if progress is None else (lambda statuses: progress(statuses[0]))
+    return wait_all(settings, app, [job_id], each, poll, timeout)[0]
+
+
+def wait_all(
+    settings: Settings,
+    app: Celery,
+    job_ids: list[int],
+    progress: Callable[[list[dict[str, Any]]], None] | None = None,
+    poll: float = 0.5,
+    timeout: float | None = None,
+) -> list[dict[str, Any]]:
+    """:func:`wait` for several jobs (a submission's): polls until every one is done or failed and
+    returns their final statuses in the order of ``job_ids``; ``progress`` gets all statuses each poll.
+
+    Raises
+    ------
+    TimeoutError
+        If ``timeout`` seconds pass first.
+    """
     start = time.monotonic()
     last_reconcile = start
     while True:
         try:
             with transaction(settings.database_url) as s:
-                status = job_status(s, job_id)
+                statuses = [job_status(s, j) for j in job_ids]
         except OperationalError:
             dispose_engines()
             time.sleep(poll)
             continue
         if progress is not None:
-            progress(status)
-        if status["status"] in ("done", "failed"):
-            return status
+            progress(statuses)
+        if all(st["status"] in ("done", "failed") for st in statuses):
+            return statuses
         now = time.monotonic()
         if now - last_reconcile > max(1.0, settings.stall_seconds / 4):
             try:
@@ -136,5 +156,10 @@ def wait(
                 dispose_engines()
             last_reconcile = now
         if timeout is not None and now - start > timeout:
-            raise TimeoutError(f"job {job_id} not finished after {timeout:g} s (status {status['status']})")
+            left = [st["id"] for st in statuses if st["status"] not in ("done", "failed")]
+            if len(job_ids) == 1:
+                raise TimeoutError(
+                    f"job {job_ids[0]} not finished after {timeout:g} s (status {statuses[0]['status']})"
+                )
+            raise TimeoutError(f"jobs {left} not finished after {timeout:g} s")
         time.sleep(poll)

@@ -77,6 +77,33 @@ def create_submission(session: Session, name: str, configs: list[str], user_id: 
     return repo.create_submission(session, name, configs, user_id)
 
 
+def submit_batch(
+    session: Session,
+    app: Celery,
+    name: str,
+    sequence_ids: list[int],
+    configs: list[PipelineConfig],
+    user_id: int | None = None,
+) -> tuple[Submission, list[int]]:
+    """A batch benchmark submission: one job per sequence and configuration (sequence-major), all
+    enqueued, so their chunks run in parallel on whichever workers are free; returns the submission
+    and its job ids. ``posetrellis bench table`` goes through here.
+
+    Raises
+    ------
+    ValueError, LookupError
+        As :func:`create_job`.
+    """
+    sub = create_submission(session, name, [c.name for c in configs], user_id)
+    jobs = []
+    for sequence_id in sequence_ids:
+        for config in configs:
+            job = create_job(session, sequence_id, config, user_id=user_id, submission_id=sub.id)
+            enqueue(session, app, job.id)
+            jobs.append(int(job.id))
+    return sub, jobs
+
+
 def enqueue(session: Session, app: Celery, job_id: int) -> int:
     """Mark the job's chunks that are not done as queued and send their per-frame tasks once the
     transaction commits; returns how many chunks that is."""
