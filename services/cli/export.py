@@ -24,7 +24,11 @@ def register(sub: Any) -> None:
     )
     p.add_argument("result", metavar="RESULT.json", help="a result document")
     p.add_argument(
-        "--format", required=True, choices=["trc", "bvh"], help="trc: joint markers; bvh: the model's motion"
+        "--format",
+        required=True,
+        choices=["trc", "bvh", "overlay"],
+        help="trc: joint markers; bvh: the model's motion; overlay: an MP4 of the model drawn on the views "
+        "(needs --sequence)",
     )
     p.add_argument("--out", required=True, metavar="FILE", help="where to write it")
     p.add_argument(
@@ -35,6 +39,8 @@ def register(sub: Any) -> None:
         action="store_true",
         help="trc: the temporal configurations' smoothed answers instead of the on-line ones",
     )
+    p.add_argument("--sequence", metavar="SEQ", help="overlay: the sequence the result was made from")
+    p.add_argument("--scale", type=float, default=0.25, help="overlay: size of each view in the video (default 0.25)")
     p.set_defaults(handler=_export)
 
 
@@ -47,6 +53,16 @@ def _export(args: argparse.Namespace) -> int:
     if not isinstance(doc, dict):
         raise CliError(f"{args.result}: not a result document (expected a JSON object)")
     out = Path(args.out)
+    if args.format != "overlay" and args.sequence is not None:
+        raise CliError("--sequence is for --format overlay")
+    if args.format == "overlay":
+        from services.io.overlay import write_overlay_video
+
+        if args.sequence is None:
+            raise CliError("--format overlay needs --sequence SEQ (the sequence the result was made from)")
+        n = write_overlay_video(doc, args.sequence, out, scale=args.scale)
+        print(f"overlay video written to {out} ({n} frames)")
+        return 0
     if args.format == "trc":
         if args.person is not None:
             raise CliError("--person is for --format bvh; a TRC file holds every person")

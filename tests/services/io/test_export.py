@@ -132,3 +132,31 @@ def test_export_cli_writes_both_formats_and_refuses_bad_input(rng, tmp_path, cap
     assert main(["export", str(tmp_path / "none.json"), "--format", "bvh", "--out", str(tmp_path / "b.bvh")]) == 2
     assert "no such file" in capsys.readouterr().err
     assert not (tmp_path / "b.trc").exists() and not (tmp_path / "b.bvh").exists()
+
+
+def test_overlay_video_draws_the_answers_on_every_view(tmp_path):
+    import cv2
+
+    from services.io.overlay import write_overlay_video
+    from services.io.sequence import open_sequence
+    from tests.helpers.scenes import write_scene
+
+    scene = write_scene(tmp_path / "scene", n_frames=3, seed=4)
+    with open_sequence(scene) as seq:
+        cams = list(seq.cameras)
+    pose = np.zeros(13)
+    frames = [
+        {"index": i, "people": [{"id": 0, "angles": dict(zip(POSE_NAMES, pose, strict=True)), "root": [0, 0, 1.2]}]}
+        for i in range(3)
+    ]
+    doc = {"sequence": {"cameras": cams, "fps": 20}, "frames": frames}
+    out = tmp_path / "overlay.mp4"
+    assert write_overlay_video(doc, scene, out, scale=0.5) == 3
+    cap = cv2.VideoCapture(str(out))
+    assert int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == 3
+    ok, img = cap.read()
+    cap.release()
+    assert ok and img.shape[1] > img.shape[0]  # the views side by side
+    with pytest.raises(ValueError, match="the result is for cameras"):
+        write_overlay_video({**doc, "sequence": {"cameras": ["x"]}}, scene, tmp_path / "bad.mp4")
+    assert not (tmp_path / "bad.mp4").exists()
