@@ -54,6 +54,11 @@ def person_frame_errors(result: Mapping[str, Any], smoothed: bool = False) -> li
     return out
 
 
+def person_frame_errors_all(results: Sequence[Mapping[str, Any]], smoothed: bool = False) -> list[float]:
+    """:func:`person_frame_errors` of several results, pooled."""
+    return [e for r in results for e in person_frame_errors(r, smoothed)]
+
+
 def _counts(results: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     keys = ("person_frames_truth", "answered", "missed", "false_answers")
     sums: dict[str, Any] = {}
@@ -102,10 +107,6 @@ def row_of(config: str, sequence: str, results: Sequence[Mapping[str, Any]]) -> 
         "stage_seconds_per_triplet": _stage_seconds(results),
         "jobs": [(r.get("job") or {}).get("id") for r in results],
     }
-
-
-def person_frame_errors_all(results: Sequence[Mapping[str, Any]], smoothed: bool = False) -> list[float]:
-    return [e for r in results for e in person_frame_errors(r, smoothed)]
 
 
 def missing_row(config: str, sequence: str, status: str, reason: str) -> dict[str, Any]:
@@ -498,6 +499,7 @@ def run_table(
     """
     from tqdm import tqdm
 
+    from services.io.sequence import load_sequence
     from services.jobs import status as job_status
     from services.jobs import submit
     from services.persistence.db import transaction
@@ -548,8 +550,6 @@ def run_table(
             mine = [r for r in results if r["sequence"]["id"] == seq_ids[k]]
             if not mine:
                 continue
-            from services.io.sequence import load_sequence
-
             seq = load_sequence(paths[k])
             try:
                 truth = seq.groundtruth.people if seq.groundtruth is not None else None
