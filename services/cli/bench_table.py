@@ -46,6 +46,59 @@ def register_bench(bsub: Any) -> None:
     p.add_argument("--name", default="bench table", help="the submission's name")
     p.set_defaults(handler=_table)
 
+    r = bsub.add_parser(
+        "reference",
+        help="a result against another system's 3D markers (Pose2Sim's TRC): per-joint median and p90 distances",
+        description=(
+            "Compare a result document with Pose2Sim's markerless 3D output (another system's estimate, not ground "
+            "truth): per joint (head, shoulders, elbows, wrists) the median and 90th-percentile distance in cm, "
+            "frames answered and missed. The TRC is read with Pose2Sim's y-up axes converted to the calibration's "
+            "z-up frame; the marker mapping is in services/bench/reference.py."
+        ),
+    )
+    r.add_argument("result", metavar="RESULT.json", help="a result document of the sequence")
+    r.add_argument(
+        "--trc",
+        metavar="FILE",
+        help="Pose2Sim's TRC (default: the one in the sequence's reference/, as import pose2sim writes it)",
+    )
+    r.add_argument("--sequence", metavar="SEQ", help="the sequence (for its reference/ TRC)")
+    r.add_argument("--json", metavar="FILE", help="also write the figures to FILE as JSON")
+    r.set_defaults(handler=_reference)
+
+
+def _reference(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from services.bench.reference import reference_distances
+    from services.io.files import read_json, write_json
+    from services.io.trc import read_trc
+
+    if args.trc is None:
+        if args.sequence is None:
+            raise CliError("give --trc FILE or --sequence SEQ (with a reference/*.trc)")
+        found = sorted((Path(args.sequence) / "reference").glob("*.trc"))
+        if not found:
+            raise CliError(f"{args.sequence}: no reference/*.trc; give --trc FILE")
+        args.trc = str(found[0])
+    doc = read_json(args.result)
+    if not isinstance(doc, dict):
+        raise CliError(f"{args.result}: not a result document")
+    out = reference_distances(doc, read_trc(args.trc, z_up=True))
+    out["result"], out["trc"] = args.result, args.trc
+    print(f"{'joint':<12} {'median cm':>10} {'p90 cm':>8} {'n':>5}")
+    for name, v in out["joints"].items():
+        med = "n/a" if v["median_cm"] is None else f"{v['median_cm']:.1f}"
+        p90 = "n/a" if v["p90_cm"] is None else f"{v['p90_cm']:.1f}"
+        print(f"{name:<12} {med:>10} {p90:>8} {v['n']:>5}")
+    print(
+        f"{out['answered']} of {out['frames']} frames answered near the reference, {out['missed']} missed, "
+        f"{out['other_answers']} other answers (people elsewhere)"
+    )
+    if args.json:
+        write_json(args.json, out)
+    return 0
+
 
 def _table(args: argparse.Namespace) -> int:
     from services.bench.table import TABLE_CONFIGS, run_table, write_table

@@ -15,6 +15,7 @@ from services.bench.table import (
     table_rows,
     torso_turns,
 )
+from services.cli import main
 from services.jobs.configure import resolve_config
 from services.pipeline.evaluate import error_statistics
 from tests.helpers.scenes import write_scene
@@ -167,3 +168,30 @@ def test_reference_distances_per_joint_against_pose2sim_markers(rng):
     assert (out["frames"], out["answered"], out["missed"], out["other_answers"]) == (4, 3, 1, 1)
     assert "torso" not in out["joints"] and out["joints"]["head"]["median_cm"] == pytest.approx(0.0, abs=1e-9)
     assert out["joints"]["l_wrist"]["median_cm"] == pytest.approx(5.0) and out["joints"]["r_wrist"]["n"] == 3
+
+
+def test_bench_reference_cli_prints_per_joint_distances(tmp_path, capsys):
+    from services.bench.reference import POSE2SIM_MARKERS
+    from services.body.model import JOINT_NAMES, forward_kinematics
+    from services.io.trc import format_trc, zup_to_pose2sim_yup
+
+    ours = forward_kinematics(np.zeros((3, 13)), np.tile([0.5, 0.0, 1.2], (3, 1)))
+    names = tuple(sorted({m for ms in POSE2SIM_MARKERS.values() for m in ms}))
+    pts = np.zeros((3, len(names), 3))
+    for j, joint in enumerate(JOINT_NAMES):
+        for m in POSE2SIM_MARKERS.get(joint, ()):
+            pts[:, names.index(m)] = ours[:, j] + [0.02, 0.0, 0.0]
+    (tmp_path / "seq" / "reference").mkdir(parents=True)
+    (tmp_path / "seq" / "reference" / "p2s.trc").write_text(format_trc(zup_to_pose2sim_yup(pts), names, range(3), 60))
+    frames = [
+        {"index": i, "people": [{"id": 0, "joints": {n: list(ours[i, j]) for j, n in enumerate(JOINT_NAMES)}}]}
+        for i in range(3)
+    ]
+    (tmp_path / "r.json").write_text(json.dumps({"sequence": {"fps": 60}, "frames": frames}))
+    args = ["bench", "reference", str(tmp_path / "r.json"), "--sequence", str(tmp_path / "seq")]
+    assert main([*args, "--json", str(tmp_path / "d.json")]) == 0
+    printed = capsys.readouterr().out
+    assert "r_wrist" in printed and "3 of 3 frames answered near the reference, 0 missed" in printed
+    doc = json.loads((tmp_path / "d.json").read_text())
+    assert doc["joints"]["l_elbow"]["median_cm"] == pytest.approx(2.0)
+    assert main(["bench", "reference", str(tmp_path / "r.json")]) == 2
