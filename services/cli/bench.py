@@ -28,6 +28,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_papf,
         bench_preprocess,
         bench_scale,
+        bench_table,
         bench_temporal,
         bench_trellis,
         bench_verify,
@@ -44,6 +45,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_temporal,
         bench_api,
         bench_papf,
+        bench_table,
     ]
 
 
