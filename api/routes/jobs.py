@@ -201,7 +201,7 @@ def get_job(job_id: PathId, session: SessionDep, user: CurrentUser, census: Cens
         },
         404: {"model": Error},
         409: {"model": Error, "description": "the job has not succeeded"},
-        501: {"model": Error, "description": "that export is not available in this version"},
+        422: {"model": Error, "description": "the result cannot be written in that format (for example no joints)"},
     },
     response_class=JSONResponse,
 )
@@ -226,12 +226,10 @@ def get_result(
 
 
 def _export(fmt: str, doc: dict[str, Any]) -> str:
-    import importlib
+    from services.io.bvh import write_result_bvh
+    from services.io.trc import write_result_trc
 
-    try:
-        writer = getattr(importlib.import_module(f"services.io.{fmt}"), f"write_result_{fmt}")
-    except (ImportError, AttributeError):
-        raise HTTPException(501, f"format {fmt} is not available yet; use format=json") from None
+    writer = {"trc": write_result_trc, "bvh": write_result_bvh}[fmt]
     try:
         return str(writer(doc))
     except ValueError as exc:

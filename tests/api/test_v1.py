@@ -118,9 +118,10 @@ def test_a_succeeded_job_gives_its_result_to_its_owner_only(api, ada, bob, scene
     assert api.get(f"/v1/jobs/{job['id']}/result", headers=bob).status_code == 404
     for fmt in ("trc", "bvh"):
         r = api.get(f"/v1/jobs/{job['id']}/result?format={fmt}", headers=ada)
-        assert r.status_code in (200, 501), r.text
-        if r.status_code == 501:
-            assert r.json()["detail"].startswith(f"format {fmt} is not available yet")
+        # a track-only result has no joints to write: refused in words, never a 5xx
+        assert r.status_code in (200, 422), r.text
+        if r.status_code == 422:
+            assert r.json()["detail"].startswith(f"this result cannot be written as {fmt}")
 
 
 def test_benchmarks_are_per_user(api, ada, bob, scene_zip, scene_dir, tmp_path):
