@@ -224,6 +224,23 @@ class BenchmarkRow(_Out):
     summary: Summary | None
 
 
+class TableRow(_Out):
+    """One row of Table 1, as ``posetrellis bench table`` computes it (:func:`services.bench.table.table_rows`)."""
+
+    model_config = ConfigDict(extra="allow")
+    config: str
+    sequence: str = Field(description='the sequence\'s name, or "all" for the row pooled over them')
+    available: bool
+    status: str = Field(description="done, failed, missing (not finished yet), incomplete or not available")
+    mean_cm: float | None
+    std_cm: float | None
+    median_cm: float | None
+    p90_cm: float | None
+    under_10cm: float | None
+    seconds_per_triplet: float | None
+    reason: str | None = None
+
+
 class BenchmarkOut(_Out):
     id: int
     name: str
@@ -231,5 +248,9 @@ class BenchmarkOut(_Out):
     done: int
     total: int
     rows: list[BenchmarkRow] = Field(description="one per sequence and configuration")
+    table: list[TableRow] = Field(
+        description="Table 1 over the finished jobs, per configuration one row per sequence and one pooled (all); "
+        "the other columns are those of bench table's table.json"
+    )
     jobs: list[JobOut]
     created_at: datetime

@@ -135,7 +135,11 @@ def test_benchmarks_are_per_user(api, ada, bob, scene_zip, scene_dir, tmp_path):
     bench = r.json()
     assert bench["total"] == 2 and bench["done"] == 0
     assert sorted(row["sequence_id"] for row in bench["rows"]) == sorted(ids)
-    assert api.get(f"/v1/benchmarks/{bench['id']}", headers=ada).json()["total"] == 2
+    got = api.get(f"/v1/benchmarks/{bench['id']}", headers=ada).json()
+    assert got["total"] == 2
+    # Table 1 as bench table computes it: a row per sequence and one pooled, none finished yet
+    assert [(t["config"], t["status"]) for t in got["table"]] == [("track-only", "missing")] * 3
+    assert got["table"][-1]["sequence"] == "all" and got["table"][-1]["mean_cm"] is None
     assert api.get(f"/v1/benchmarks/{bench['id']}", headers=bob).status_code == 404
     jobs = api.get(f"/v1/jobs?benchmark_id={bench['id']}", headers=ada).json()["items"]
     assert {j["id"] for j in jobs} == {row["job_id"] for row in bench["rows"]}
