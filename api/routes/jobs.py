@@ -229,9 +229,8 @@ def _export(fmt: str, doc: dict[str, Any]) -> str:
     from services.io.bvh import write_result_bvh
     from services.io.trc import write_result_trc
 
-    writer = {"trc": write_result_trc, "bvh": write_result_bvh}[fmt]
     try:
-        return str(writer(doc))
+        return write_result_trc(doc) if fmt == "trc" else write_result_bvh(doc)
     except ValueError as exc:
         raise HTTPException(422, f"this result cannot be written as {fmt}: {exc}") from None
 
