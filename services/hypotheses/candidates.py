@@ -551,6 +551,63 @@ def _person_candidates(
     return parts, stats
 
 
+def person_views(
+    frame: FramePreprocess, person: int, root: FloatArray, rig: Rig, library: Library, config: HypothesisConfig
+) -> tuple[list[PersonView | None], list[_View], dict[str, str]]:
+    """The views of one person that single-view matching uses, each with its canvas.
+
+    Returns
+    -------
+    pviews : list of PersonView or None
+        Per rig camera, the person's view (None where the frame has none).
+    usable : list of _View
+        The views matched: visible, in front of the camera, near an elevation set of the library and
+        with at least ``config.min_edges`` edge pixels on the canvas.
+    skipped : dict of camera name to str
+        Why each other view was left out.
+
+    Raises
+    ------
+    ValueError
+        When a view names a camera the rig does not have.
+    """
+    names = rig.names
+    max_err = math.radians(config.max_elevation_error_deg)
+    pviews: list[PersonView | None] = [None] * len(names)
+    usable: list[_View] = []
+    skipped: dict[str, str] = {}
+    for pv in frame.views_of(person):
+        if pv.camera not in names:
+            raise ValueError(f"frame view names camera {pv.camera!r}, the rig has {', '.join(names)}")
+        k = names.index(pv.camera)
+        pviews[k] = pv
+        cam = rig.cameras[k]
+        if not pv.visible or pv.bbox[2] == 0 or pv.bbox[3] == 0:
+            skipped[pv.camera] = "not visible"
+            continue
+        if cam.depth(root)[0] <= 0.1:
+            skipped[pv.camera] = "person behind the camera"
+            continue
+        _, el = viewer_angles(cam, root)
+        eset, err = library.nearest_set(el)
+        if abs(err) > max_err:
+            skipped[pv.camera] = (
+                f"elevation {math.degrees(el):.1f} deg is {math.degrees(abs(err)):.1f} deg from the library's "
+                "nearest exemplar set"
+            )
+            continue
+        scale = None
+        if config.scale_source == "preprocess":
+            scale = pv.scale * library.pixels_per_metre / config.preprocess_pixels_per_metre
+        window = (config.search_radius_m, config.search_vertical_m)
+        canvas = make_canvas(_edge_pixels(pv, config.mask_edges), cam, root, library, window, scale, eset)
+        if canvas.n_edges < config.min_edges:
+            skipped[pv.camera] = f"{canvas.n_edges} edge pixels"
+            continue
+        usable.append(_View(k, cam, pv, canvas))
+    return pviews, usable, skipped
+
+
 def generate_candidates(
     frame: FramePreprocess, rig: Rig, library: Library, config: HypothesisConfig
 ) -> dict[int, Candidates]:
@@ -575,50 +632,17 @@ def generate_candidates(
     ValueError
         When a view names a camera the rig does not have.
     """
-    names = rig.names
     table = cross_view_table(rig, library)
     out: dict[int, Candidates] = {}
-    max_err = math.radians(config.max_elevation_error_deg)
     for det in frame.people:
         t0 = time.perf_counter()
         root = np.asarray(det.position, dtype=np.float64)
-        pviews: list[PersonView | None] = [None] * len(names)
-        usable: list[_View] = []
-        skipped: dict[str, str] = {}
-        for pv in frame.views_of(det.id):
-            if pv.camera not in names:
-                raise ValueError(f"frame view names camera {pv.camera!r}, the rig has {', '.join(names)}")
-            k = names.index(pv.camera)
-            pviews[k] = pv
-            cam = rig.cameras[k]
-            if not pv.visible or pv.bbox[2] == 0 or pv.bbox[3] == 0:
-                skipped[pv.camera] = "not visible"
-                continue
-            if cam.depth(root)[0] <= 0.1:
-                skipped[pv.camera] = "person behind the camera"
-                continue
-            _, el = viewer_angles(cam, root)
-            eset, err = library.nearest_set(el)
-            if abs(err) > max_err:
-                skipped[pv.camera] = (
-                    f"elevation {math.degrees(el):.1f} deg is {math.degrees(abs(err)):.1f} deg from the library's "
-                    "nearest exemplar set"
-                )
-                continue
-            scale = None
-            if config.scale_source == "preprocess":
-                scale = pv.scale * library.pixels_per_metre / config.preprocess_pixels_per_metre
-            window = (config.search_radius_m, config.search_vertical_m)
-            canvas = make_canvas(_edge_pixels(pv, config.mask_edges), cam, root, library, window, scale, eset)
-            if canvas.n_edges < config.min_edges:
-                skipped[pv.camera] = f"{canvas.n_edges} edge pixels"
-                continue
-            usable.append(_View(k, cam, pv, canvas))
+        pviews, usable, skipped = person_views(frame, det.id, root, rig, library, config)
         parts, stats = _person_candidates(usable, pviews, rig, library, table, config, root)
         stats = {"views": stats, "skipped": skipped}
         if not parts:
             stats["ms_total"] = 1000 * (time.perf_counter() - t0)
-            out[det.id] = Candidates.empty(len(names), stats)
+            out[det.id] = Candidates.empty(len(rig.names), stats)
             continue
         cat = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
         order = np.lexsort((cat["source_view"], cat["scores"]))[: config.max_candidates]
