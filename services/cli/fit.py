@@ -1,4 +1,5 @@
-"""``posetrellis fit likelihoods`` (verification's gammas and clustering threshold, on training sequences) and
+"""``posetrellis fit likelihoods`` (verification's gammas and clustering threshold, on training sequences),
+``posetrellis fit thresholds`` (the template tree's thresholds, on training sequences) and
 ``posetrellis fit motion`` (the motion model, on the training motion-capture clips)."""
 
 from __future__ import annotations
@@ -60,6 +61,47 @@ def register(sub: Any) -> None:
     )
     f.add_argument("--no-progress", action="store_true")
     f.set_defaults(handler=_fit_likelihoods)
+
+    t = fsub.add_parser(
+        "thresholds",
+        help="train the template tree's per-level thresholds on training sequences (realistic views)",
+        description=(
+            "Pre-process training sequences (groundtruth_angles.json required) as a job does, and record for "
+            "every view that single-view matching uses the chamfer distance of the true pose's exemplar and its "
+            "tree ancestors at the true torso centre; each level's threshold becomes the survival quantile of "
+            "these (the library's `survival`). Every --hold-out-every-th sequence (by name) is held out and "
+            "measures the traversal before and after: how often the true exemplar is among the 300 matches and "
+            "the error of the best pose they group. Writes a copy of --library with the new thresholds to --out "
+            "(the content hash covers no thresholds, so it stays the same). Only training data, as for "
+            "`fit likelihoods`."
+        ),
+    )
+    t.add_argument("--library", required=True, metavar="DIR", help="the exemplar library to retrain")
+    t.add_argument(
+        "--data", action="append", required=True, metavar="DIR", help="a sequence or a folder of them (repeatable)"
+    )
+    t.add_argument("--out", required=True, metavar="DIR", help="where to write the retrained library")
+    t.add_argument("--frames", type=int, default=None, metavar="N", help="use the first N frames of each sequence")
+    t.add_argument("--stride", type=int, default=3, metavar="S", help="use every S-th frame (default 3)")
+    t.add_argument(
+        "--hold-out-every",
+        type=int,
+        default=4,
+        metavar="K",
+        help="hold out every K-th sequence to validate (default 4; 0: none)",
+    )
+    t.add_argument(
+        "--min-views",
+        type=int,
+        default=50,
+        metavar="N",
+        help="an elevation set with fewer fitting views keeps its thresholds (default 50)",
+    )
+    t.add_argument(
+        "--allow-unlabelled", action="store_true", help="accept sequences without synth.json (your own captures)"
+    )
+    t.add_argument("--no-progress", action="store_true")
+    t.set_defaults(handler=_fit_thresholds)
 
     m = fsub.add_parser(
         "motion",
@@ -221,6 +263,115 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
             f"top-1 {h['top1_error_cm']:.1f} cm vs {h['exhaustive_top1_error_cm']:.1f} cm exhaustive, "
             f"agreement {h['agreement']:.2f}, speed-up {h['speedup']:.2f}x"
         )
+    return 0
+
+
+def _thresholds_command(args: argparse.Namespace) -> str:
+    parts = ["posetrellis", "fit", "thresholds", "--library", args.library]
+    for d in args.data:
+        parts += ["--data", d]
+    parts += ["--out", args.out]
+    if args.frames:
+        parts += ["--frames", str(args.frames)]
+    parts += ["--stride", str(args.stride), "--hold-out-every", str(args.hold_out_every)]
+    parts += ["--min-views", str(args.min_views)]
+    if args.allow_unlabelled:
+        parts.append("--allow-unlabelled")
+    return shlex.join(parts)
+
+
+def _validation_line(name: str, v: dict[str, Any]) -> str:
+    err = v.get("pose_error_m")
+    return (
+        f"{name}: true exemplar among the 300 {v['true_leaf_recall']:.3f}, best pose of the 300 "
+        f"{'-' if err is None else f'{100 * err:.1f}'} cm (within 10 cm {v['pose_within_10cm']:.3f}), "
+        f"{v['mean_nodes_visited']:.0f} nodes visited"
+    )
+
+
+def _fit_thresholds(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from services.hypotheses import load_library
+    from services.hypotheses.training import pose_index
+    from services.io.library import read_arrays, read_header, save_library
+    from services.io.sequence import load_sequence
+    from services.pipeline.config import PipelineConfig
+    from services.pipeline.thresholds import (
+        SceneSamples,
+        collect_scene_samples,
+        fit_scene_thresholds,
+        refitted_header,
+        split_sequences,
+    )
+
+    if args.stride < 1 or (args.frames is not None and args.frames < 1):
+        raise CliError("--stride and --frames must be at least 1")
+    if args.hold_out_every < 0 or args.hold_out_every == 1:
+        raise CliError("--hold-out-every must be 0 (hold out none) or at least 2")
+    if Path(args.out).resolve() == Path(args.library).resolve():
+        raise CliError("--out must differ from --library (the library is copied, not changed in place)")
+    folders = sequence_folders(args.data)
+    for f in folders:
+        check_training(f, args.allow_unlabelled)
+    try:
+        library = load_library(args.library)
+    except (FileNotFoundError, ValueError) as exc:
+        raise CliError(str(exc)) from None
+    config = PipelineConfig()
+    index = pose_index(library.grid)
+    total = 0
+    for f in folders:
+        n = load_sequence(f).n_frames
+        total += min(n, args.frames) if args.frames else n
+    out = SceneSamples()
+    start = time.perf_counter()
+    with tqdm(
+        total=total, desc="fit thresholds", unit="frame", file=sys.stderr, disable=True if args.no_progress else None
+    ) as bar:
+        for f in folders:
+            collect_scene_samples(f, library, config, index, out, args.frames, args.stride, progress=bar.update)
+    fit_names, held_names = split_sequences(list(out.samples), args.hold_out_every)
+    fit = [s for n in fit_names for s in out.samples[n]]
+    held = [s for n in held_names for s in out.samples[n]]
+    if not fit:
+        raise CliError("no usable views of a true person in the fitting sequences; nothing to train on")
+    if args.min_views < 1:
+        raise CliError("--min-views must be at least 1")
+    _, stats = fit_scene_thresholds(library, fit, held, min_views=args.min_views)
+    provenance = {
+        "source": "scenes",
+        "command": _thresholds_command(args),
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "fit_sequences": fit_names,
+        "held_out_sequences": held_names,
+        "frames": out.frames,
+        "true_person_frames": out.true_person_frames,
+        "matched_person_frames": out.matched_person_frames,
+        "views": out.views,
+        "skipped_views": out.skipped_views,
+        "preprocess": config.preprocess.to_dict(),
+        "hypotheses": config.hypotheses.to_dict(),
+        "seconds": round(time.perf_counter() - start, 1),
+    }
+    header = read_header(args.library)
+    save_library(args.out, refitted_header(header, stats, provenance), read_arrays(args.library, header))
+    print(
+        f"trained on {len(fit)} views of {len(fit_names)} sequences, {len(held)} views of {len(held_names)} held "
+        f"out ({out.matched_person_frames} of {out.true_person_frames} true person-frames detected) in "
+        f"{provenance['seconds']} s -> {args.out}"
+    )
+    for st in stats:
+        thr = ", ".join(f"{t:.2f}" for t in st["thresholds_px"][:-1])
+        prev = ", ".join(f"{t:.2f}" for t in st["previous_thresholds_px"][:-1])
+        n = st.get("training", {}).get("n", 0)
+        kept = st.get("training", {}).get("kept_previous")
+        change = f"kept at {prev} px: {kept}" if kept else f"thresholds {prev} -> {thr} px"
+        print(f"  elevation {st['elevation_deg']:g} deg: {n} views; {change}")
+        if "validation" in st:
+            v = st["validation"]
+            print(f"    held out, {v['before']['n']} views, " + _validation_line("before", v["before"]))
+            print("    " + " " * len(f"held out, {v['before']['n']} views, ") + _validation_line("after", v["after"]))
     return 0
 
 

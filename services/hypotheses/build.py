@@ -520,7 +520,7 @@ def merge_final(
     spacing = _elevation_spacing(params)
     for e, eset in enumerate(lib.sets):
         train = training.make_samples(lib, eset, index, params.n_train, params.seed, spacing)
-        parents = _parents(eset)
+        parents = node_parents(eset)
         dist = training.level_distances(lib, eset, parents, train)
         thr = training.thresholds_from(dist, params.threshold_quantile, params.threshold_margin)
         set_stats[e]["thresholds_px"] = [float(t) for t in thr]
@@ -547,7 +547,8 @@ def merge_final(
     return make_header(params.to_dict(), arrays, counts, set_stats), arrays
 
 
-def _parents(eset: Any) -> IntArray:
+def node_parents(eset: Any) -> IntArray:
+    """(n_nodes,) int64: the parent node of every tree node of an elevation set (-1 at the top level)."""
     out = np.full(eset.node_tpl.shape[0], -1, dtype=np.int64)
     for n in range(eset.node_tpl.shape[0]):
         out[eset.children[eset.child_ptr[n] : eset.child_ptr[n + 1]]] = n

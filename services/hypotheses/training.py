@@ -14,6 +14,13 @@ The *true leaf* of a sample is the exemplar that groups the grid pose nearest to
 of the true leaf's ancestor at the grid position of the level nearest to the true reference point
 (the positions the traversal visits there); the level's threshold is a quantile of these. Held-out
 samples then measure the real traversal: how often the true leaf is among the ``N`` best.
+
+*Scene samples* (:func:`scene_sample`) are the same records made from real pre-processed views of
+training scenes instead of renders: the canvas is the one single-view matching builds from the
+pre-processing's edges and root estimate (:func:`services.hypotheses.candidates.person_views`), the
+true pose is the scene's ground truth turned to the view's relative heading. Thresholds trained on
+them (``posetrellis fit thresholds``) account for what renders lack: clutter, broken and doubled
+edges, masks that bleed into the background, actors whose proportions differ from the model's.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from services.body.model import (
     forward_kinematics,
     joint_distance,
     self_collisions,
+    wrap_angle,
 )
 from services.geometry.camera import Camera
 from services.hypotheses.chamfer import score_pairs
@@ -244,3 +252,34 @@ def validate(
     if grid_err:
         out["nearest_grid_error_m"] = float(np.mean(grid_err))
     return out
+
+
+def scene_sample(
+    library: Library, index: cKDTree, canvas: Canvas, camera: Camera, angles: FloatArray, root: FloatArray
+) -> Sample:
+    """A training or validation sample from a real view of a scene with ground truth.
+
+    Parameters
+    ----------
+    library : Library
+    index : cKDTree
+        :func:`pose_index` of the library's grid.
+    canvas : Canvas
+        The view's canvas as single-view matching builds it (its elevation set and viewer azimuth).
+    camera : Camera
+        The view's camera.
+    angles : (13,) float array, radians
+        The person's true world angles (``torso_phi`` the absolute heading).
+    root : (3,) float array, metres, world frame
+        The person's true root (torso centre).
+    """
+    pose = np.asarray(angles, dtype=np.float64).reshape(-1).copy()
+    X = np.asarray(root, dtype=np.float64).reshape(-1)
+    if pose.shape != (13,) or X.shape != (3,) or not (np.all(np.isfinite(pose)) and np.all(np.isfinite(X))):
+        raise ValueError(f"need 13 finite angles and a finite 3D root, got shapes {pose.shape} and {X.shape}")
+    pose[0] = float(wrap_angle(np.array([pose[0] - canvas.azimuth]))[0])
+    eset = library.sets[canvas.elevation_set]
+    _, nearest = index.query(forward_kinematics(pose).reshape(1, 24), k=1)
+    leaf = int(eset.pose_exemplar[int(np.asarray(nearest).ravel()[0])])
+    true_xy = canvas.to_canvas(camera.project(X))[0]
+    return Sample(canvas=canvas, true_xy=true_xy, true_leaf=leaf, pose=pose)

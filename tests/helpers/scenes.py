@@ -12,10 +12,11 @@ from pathlib import Path
 import numpy as np
 
 from services.bench.scenes import PART_COLOURS
-from services.body.model import N_DOF, POSE_INDEX, forward_kinematics
+from services.body.model import N_DOF, POSE_INDEX, POSE_NAMES, forward_kinematics
 from services.geometry.camera import Rig
 from services.geometry.rigs import default_rig
 from services.io.calibration import write_calibration
+from services.io.files import write_json
 from services.io.sequence import GroundTruth, write_groundtruth, write_image
 from services.render.model import ModelRenderer
 
@@ -33,11 +34,16 @@ def write_scene(
     scale: float = 0.5,
     corrupt_frame: int | None = None,
     walks: list[tuple[tuple[float, float], tuple[float, float]]] | None = None,
+    pace: float = 1.0,
+    angles: bool = False,
+    empty_frames: int = 0,
 ) -> Path:
     """Write a sequence of ``people`` walking model figures; returns ``root``.
 
     ``walks`` gives each person's start ``(x, y)`` and step per frame ``(dx, dy)``, metres (default:
-    apart, walking the same way)."""
+    apart, walking the same way). ``pace`` scales how fast the angles change (1: the torso turns 0.3 rad a
+    frame); with ``angles`` the true poses go into ``groundtruth_angles.json`` too; ``empty_frames`` empty-scene
+    frames go into ``background/``."""
     rng = np.random.default_rng(seed)
     rig = small_rig(scale)
     write_calibration(rig, root / "calibration.json")
@@ -51,20 +57,28 @@ def write_scene(
     if walks is not None:
         starts = [np.array([x, y, 1.15]) for (x, y), _ in walks]
         steps = [np.array([dx, dy, 0.0]) for _, (dx, dy) in walks]
+    for k in range(empty_frames):
+        for cam in rig.cameras:
+            noisy = np.clip(backgrounds[cam.name] + rng.normal(0, 3, backgrounds[cam.name].shape), 0, 255)
+            write_image(root / "background" / cam.name / f"{k:06d}.png", noisy.astype(np.uint8))
     gt: dict[int, dict[int, np.ndarray]] = {}
+    true_poses: dict[int, list[dict[str, object]]] = {}
     for i in range(n_frames):
         gt[i] = {}
         poses, roots = [], []
         for k in range(people):
             p = np.zeros(N_DOF)
-            p[POSE_INDEX["torso_phi"]] = 0.3 * i + k
-            p[POSE_INDEX["l_shoulder_phi"]] = 0.5 + 0.4 * np.sin(0.5 * i + k)
-            p[POSE_INDEX["r_shoulder_theta"]] = 0.6 + 0.5 * np.cos(0.4 * i)
+            p[POSE_INDEX["torso_phi"]] = 0.3 * pace * i + k
+            p[POSE_INDEX["l_shoulder_phi"]] = 0.5 + 0.4 * np.sin(0.5 * pace * i + k)
+            p[POSE_INDEX["r_shoulder_theta"]] = 0.6 + 0.5 * np.cos(0.4 * pace * i)
             p[POSE_INDEX["r_elbow_theta"]] = 0.8
             person_root = starts[k] + steps[k] * i
             poses.append(p)
             roots.append(person_root)
             gt[i][k] = forward_kinematics(p, person_root)[0]
+            true_poses.setdefault(i, []).append(
+                {"id": k, "angles": [float(x) for x in p], "root": [float(x) for x in person_root]}
+            )
         for cam in rig.cameras:
             img = backgrounds[cam.name].astype(np.int16)
             mask = np.zeros((cam.height, cam.width), bool)
@@ -84,4 +98,13 @@ def write_scene(
                 write_image(path, img)
             write_image(root / "masks" / cam.name / f"{i:06d}.png", mask.astype(np.uint8) * 255)
     write_groundtruth(GroundTruth(gt), root / "groundtruth.json")
+    if angles:
+        write_json(
+            root / "groundtruth_angles.json",
+            {
+                "pose_names": list(POSE_NAMES),
+                "people": [{"id": k} for k in range(people)],
+                "frames": [{"index": i, "people": true_poses[i]} for i in range(n_frames)],
+            },
+        )
     return root
