@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import socket
+import sys
 from typing import Any, ClassVar
 
 from services.threads import default_single_threaded
@@ -83,6 +84,18 @@ app.steps["worker"].add(Liveness)
 
 @worker_init.connect
 def _warm_up(**_: object) -> None:
+    # a worker that cannot reach its database could take tasks it can never finish: it stops before it
+    # reports ready, with one line naming the database (SystemExit passes through Celery's signal dispatch)
+    from services.persistence.db import database_problem
+
+    settings = get_settings()
+    down = database_problem(settings.database_url)
+    if down is not None:
+        from sqlalchemy.engine import make_url
+
+        where = make_url(settings.database_url).render_as_string(hide_password=True)
+        print(f"posetrellis worker: cannot reach the database {where}: {down}", file=sys.stderr, flush=True)
+        raise SystemExit(2)
     # loaded once in the main process, before the pool forks: every pool process inherits the library's
     # mapping (jobs naming it find it in load_library's cache) and the unfinished jobs' voxel lookups and
     # empty-scene seeds, instead of each process making them on its first task

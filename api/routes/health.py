@@ -4,25 +4,13 @@ from __future__ import annotations
 
 from fastapi import APIRouter
 from fastapi.responses import JSONResponse
-from sqlalchemy import text
 
 from api.deps import CensusDep, QueueDep, SettingsDep
 from api.models import Component, Health
 from services.jobs.queue import QUEUES, broker_reachable
-from services.persistence.db import engine_for
+from services.persistence.db import database_problem
 
 router = APIRouter(tags=["health"])
-
-
-def database_problem(url: str) -> str | None:
-    """None when the database answers, otherwise why not (one line, without the password)."""
-    try:
-        with engine_for(url).connect() as conn:
-            conn.execute(text("SELECT 1"))
-    except Exception as exc:
-        msg = str(getattr(exc, "orig", None) or exc).strip().splitlines()
-        return f"{type(exc).__name__}: {msg[0] if msg else ''}"
-    return None
 
 
 @router.get(

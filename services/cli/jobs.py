@@ -141,11 +141,20 @@ def worker_command(
 
 
 def _worker(args: argparse.Namespace) -> int:
+    from services.jobs.queue import broker_reachable, client
+    from services.persistence.db import database_problem
     from services.settings import get_settings
 
+    settings = get_settings()
     # beat keeps its schedule file there (services.jobs.queue.celery_config)
-    get_settings().ensure_home()
+    settings.ensure_home()
     cmd = worker_command(args.queues, args.concurrency, args.beat, args.loglevel)
+    down = database_problem(settings.database_url)
+    if down is not None:
+        raise CliError(f"cannot reach the database {_safe_url(settings.database_url)}: {down}")
+    down = broker_reachable(client(settings))
+    if down is not None:
+        raise CliError(f"cannot reach the broker {_safe_url(settings.broker_url)}: {down}")
     if args.library:
         if not Path(args.library).is_dir():
             raise CliError(f"--library {args.library}: no such library folder")

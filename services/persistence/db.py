@@ -8,7 +8,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event
+from sqlalchemy import Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -98,6 +98,17 @@ def transaction(url: str) -> Iterator[Session]:
             yield session
     finally:
         session.close()
+
+
+def database_problem(url: str) -> str | None:
+    """None when the database answers, otherwise why not (one line, without the password)."""
+    try:
+        with engine_for(url).connect() as conn:
+            conn.execute(text("SELECT 1"))
+    except Exception as exc:
+        msg = str(getattr(exc, "orig", None) or exc).strip().splitlines()
+        return f"{type(exc).__name__}: {msg[0] if msg else ''}"
+    return None
 
 
 def dispose_engines() -> None:
