@@ -13,8 +13,8 @@ x-app: &app
     POSETRELLIS_DATABASE_URL: postgresql+psycopg://posetrellis:posetrellis@postgres:5432/posetrellis
     POSETRELLIS_BROKER_URL: redis://redis:6379/0
     # the default exemplar library of jobs that name none (the API registers it as "default"; the workers
-    # preload it): build it once with `docker compose run --rm api posetrellis library build --out
-    # /data/libraries/default.ptlib`
+    # preload it): the one-shot `library` service builds it on the first start (about 20 minutes on two
+    # cores) and finds it there afterwards
     POSETRELLIS_LIBRARY: /data/libraries/default.ptlib
   volumes:
     - data:/data
@@ -56,6 +56,14 @@ services:
       postgres:
         condition: service_healthy
 
+  library:
+    <<: *app
+    command:
+      - sh
+      - -c
+      - test -d /data/libraries/default.ptlib || exec posetrellis library build --preset default --out /data/libraries/default.ptlib
+    restart: "no"
+
   api:
     <<: *app
     command: ["posetrellis", "serve", "--host", "0.0.0.0", "--port", "8000"]
@@ -63,6 +71,8 @@ services:
       - "8000:8000"
     depends_on:
       migrate:
+        condition: service_completed_successfully
+      library:
         condition: service_completed_successfully
       redis:
         condition: service_healthy
@@ -78,10 +88,13 @@ services:
     depends_on:
       migrate:
         condition: service_completed_successfully
+      library:
+        condition: service_completed_successfully
       redis:
         condition: service_healthy
     healthcheck:
-      test: ["CMD-SHELL", "celery -A workers.app inspect ping -d celery@$$HOSTNAME --timeout 5 || exit 1"]
+      # every worker has a name of its own (posetrellis-HOST-PID-RANDOM@HOST): this container's answers
+      test: ["CMD-SHELL", "celery -A workers.app inspect ping --timeout 5 | grep -q \"@$$HOSTNAME: OK\" || exit 1"]
       interval: 30s
       timeout: 10s
       retries: 5
@@ -91,6 +104,8 @@ services:
     command: ["posetrellis", "worker", "--queues", "trajectory", "--concurrency", "1", "--beat"]
     depends_on:
       migrate:
+        condition: service_completed_successfully
+      library:
         condition: service_completed_successfully
       redis:
         condition: service_healthy

@@ -28,6 +28,8 @@ def test_compose_has_the_deployment_the_user_asked_for(compose):
     for name in ("api", "worker", "trajectory"):
         deps = services[name]["depends_on"]
         assert deps["migrate"]["condition"] == "service_completed_successfully"
+        # the default library the workers preload exists before they start
+        assert deps["library"]["condition"] == "service_completed_successfully"
 
 
 def test_compose_commands_are_valid_cli_invocations(compose):
@@ -38,6 +40,12 @@ def test_compose_commands_are_valid_cli_invocations(compose):
         args = parser.parse_args(cmd[1:])
         if args.command == "worker":
             assert set(args.queues.split(",")) <= set(QUEUES)
+    sh, flag, script = compose["services"]["library"]["command"]
+    assert (sh, flag) == ("sh", "-c")
+    built = shlex.split(script.split("exec ", 1)[1])
+    args = parser.parse_args(built[1:])
+    env = compose["x-app"]["environment"]
+    assert built[0] == "posetrellis" and args.out == env["POSETRELLIS_LIBRARY"] and f"-d {args.out} " in script
     assert "--beat" in compose["services"]["trajectory"]["command"]
     assert "--beat" not in compose["services"]["worker"]["command"]
 
