@@ -95,7 +95,8 @@ def test_rows_pool_sequences_and_report_what_is_not_available():
 def test_refused_configurations_keep_the_pipelines_reason():
     ok, refused = resolve_configs(["single", "st-det-pred"], lambda c: resolve_config(c))
     assert [c.name for c in ok] == ["single"]
-    assert "st-det-pred" in refused and "not available" in refused["st-det-pred"]
+    # every configuration exists now; st-det-pred without a library is refused, with the pipeline's words
+    assert "st-det-pred" in refused and "needs an exemplar library" in refused["st-det-pred"]
 
 
 def test_torso_turns_find_the_large_turns_only():

@@ -89,7 +89,7 @@ def test_the_pose2sim_demo_is_read_with_its_toml_and_trc(shared_data, tmp_path, 
     argv = ["bench", "preprocess", "--data", str(demo), "--frames", "3", "--set", "bgs_scale=0.25", "--json", str(out)]
     assert main([*argv, "--pose2sim-background", "extrinsics"]) == 0
     printed = capsys.readouterr().out
-    assert "cam_01: video 1080x1920, calibration 1088x1920: fitted" in printed
+    assert "cam01: video 1080x1920, calibration 1088x1920: taken as the calibrated image scaled by 0.9926" in printed
     row = json.loads(out.read_text())["rows"][0]
     assert row["cameras"] == 4 and row["frames"] == 3 and row["size"] == "1080x1920"
     # the balancing person is found next to Pose2Sim's own hips-neck midpoint
