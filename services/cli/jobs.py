@@ -225,24 +225,28 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.workers < 0:
         raise CliError(f"--workers must be 0 or more, got {args.workers}")
+
+    def configure(chunk_size: int | None) -> Any:
+        try:
+            return resolve_config(
+                args.config,
+                seed=args.seed,
+                chunk_size=chunk_size,
+                library=args.library,
+                likelihoods=args.likelihoods,
+                motion=args.motion,
+            )
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
+
+    # a bad configuration is refused before anything is stored
+    config = configure(args.chunk_size)
     settings = get_settings()
     settings.ensure_home()
     upgrade_database(settings.database_url)
     stored = store_sequence(args.sequence, settings.sequences_dir)
-    chunk_size = args.chunk_size
-    if chunk_size is None and args.workers > 0:
-        chunk_size = pool_chunk_size(stored.frame_count, args.workers)
-    try:
-        config = resolve_config(
-            args.config,
-            seed=args.seed,
-            chunk_size=chunk_size,
-            library=args.library,
-            likelihoods=args.likelihoods,
-            motion=args.motion,
-        )
-    except ValueError as exc:
-        raise CliError(str(exc)) from None
+    if args.chunk_size is None and args.workers > 0:
+        config = configure(pool_chunk_size(stored.frame_count, args.workers))
     if config.particle_filter and not (Path(stored.path) / "groundtruth_angles.json").is_file():
         from services.pipeline.papf import NO_TRUE_POSES
 
