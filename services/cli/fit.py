@@ -416,7 +416,7 @@ def _fit_thresholds(args: argparse.Namespace) -> int:
         raise CliError("no usable views of a true person in the fitting sequences; nothing to train on")
     if args.min_views < 1:
         raise CliError("--min-views must be at least 1")
-    _, stats = fit_scene_thresholds(library, fit, held, min_views=args.min_views)
+    _, stats = fit_scene_thresholds(library, fit, held, min_views=args.min_views, index=index)
     provenance = {
         "source": "scenes",
         "command": _thresholds_command(args),

@@ -151,12 +151,18 @@ def _by_set(library: Library, samples: Sequence[Sample]) -> list[list[Sample]]:
 
 
 def fit_scene_thresholds(
-    library: Library, fit: Sequence[Sample], held_out: Sequence[Sample], n_best: int = N_BEST, min_views: int = 50
+    library: Library,
+    fit: Sequence[Sample],
+    held_out: Sequence[Sample],
+    n_best: int = N_BEST,
+    min_views: int = 50,
+    index: Any = None,
 ) -> tuple[Library, list[dict[str, Any]]]:
     """Thresholds of every elevation set from the fitting samples, and the held-out traversal before and after.
 
     A set with fewer than ``min_views`` fitting samples keeps its thresholds (a survival quantile of a
-    handful of distances is their maximum, not a quantile) and says so under ``training``.
+    handful of distances is their maximum, not a quantile) and says so under ``training``. ``index``
+    is the grid's :func:`~services.hypotheses.training.pose_index` when the caller has it already.
 
     Returns
     -------
@@ -168,7 +174,7 @@ def fit_scene_thresholds(
         ``validation`` ``{"before": ..., "after": ...}`` (:func:`services.hypotheses.training.validate`).
     """
     params = library.params
-    index = pose_index(library.grid)
+    index = pose_index(library.grid) if index is None else index
     fit_sets, held_sets = _by_set(library, fit), _by_set(library, held_out)
     sets = list(library.sets)
     stats: list[dict[str, Any]] = []
