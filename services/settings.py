@@ -56,6 +56,9 @@ class Settings(BaseSettings):
     worker_dead_seconds: float = Field(default=15.0, gt=0)
     """A worker silent for this long is dead: the chunks and trajectory stages it held are sent again at
     once. Work held by a live worker is never sent again, however long it runs."""
+    broker_poll_seconds: float = Field(default=0.1, gt=0)
+    """How often a worker polls a broker that cannot push messages (the embedded SQLite broker): kombu's
+    default of 1 s left a free pool process idle for up to a second before each task."""
     task_retries: int = 5
     """How often a task is retried after a transient error (connection lost, database restarting)."""
     trajectory_checkpoint_frames: int = Field(default=25, ge=1)

@@ -82,6 +82,22 @@ class Liveness(bootsteps.StartStopStep):
 app.steps["worker"].add(Liveness)
 
 
+class BrokerPolling(bootsteps.StartStopStep):
+    """Polls a broker that cannot push messages (the embedded SQLite broker) every
+    ``POSETRELLIS_BROKER_POLL_SECONDS`` instead of kombu's second. kombu's SQLAlchemy transport hands every
+    transport option to ``create_engine``, so the interval is set on the consumer's transport here."""
+
+    requires: ClassVar[set[str]] = {"celery.worker.consumer.connection:Connection"}
+
+    def start(self, consumer: Any) -> None:
+        transport = consumer.connection.transport
+        if getattr(transport, "polling_interval", None) is not None:
+            transport.polling_interval = get_settings().broker_poll_seconds
+
+
+app.steps["consumer"].add(BrokerPolling)
+
+
 @worker_init.connect
 def _warm_up(**_: object) -> None:
     # a worker that cannot reach its database could take tasks it can never finish: it stops before it

@@ -64,7 +64,8 @@ def bench_scale(
     BenchReport
         ``document``: ``sequences``, ``batch``, ``frames``, ``direct_s``, ``measured``,
         ``overhead_ms_per_frame``, ``overhead_ms_per_task``, ``model``, ``batch_model``,
-        ``trajectory_limit_workers``.
+        ``trajectory_limit_workers``, ``timelines`` (per measurement: each task's process, start, end and CPU
+        seconds from the enqueueing, and each process's busy and idle time, :mod:`services.jobs.timeline`).
 
     Notes
     -----
@@ -101,9 +102,11 @@ def _measure(
     from services.io.sequence import open_sequence
     from services.jobs import submit
     from services.jobs.queue import client
-    from services.jobs.status import wait
+    from services.jobs.status import wait_all
+    from services.jobs.timeline import process_use, spans, timeline_document, use_lines
     from services.persistence import repositories as repo
     from services.persistence.db import transaction
+    from services.persistence.models import utcnow
     from services.persistence.schema import upgrade_database
     from services.persistence.storage import store_sequence
     from services.pipeline.config import job_config
@@ -129,6 +132,8 @@ def _measure(
     ]
 
     rows: list[dict[str, Any]] = []
+    timelines: list[dict[str, Any]] = []
+    use_text: list[str] = []
     jobs_times: list[tuple[list[float], float]] = []
     for n in workers:
         with transaction(settings.database_url) as s:
@@ -140,10 +145,11 @@ def _measure(
         cpu_before = _children_cpu()
         with local_workers(settings, n):
             start = time.perf_counter()
+            origin = utcnow()
             with transaction(settings.database_url) as s:
                 for job_id in job_ids:
                     submit.enqueue(s, app, job_id)
-            statuses = [wait(settings, app, job_id, poll=0.2) for job_id in job_ids]
+            statuses = wait_all(settings, app, job_ids, poll=0.1)
             wall = time.perf_counter() - start
         # the pool has stopped and been waited for: its processes' CPU time (start-up included) is ours now
         cpu = _children_cpu() - cpu_before
@@ -155,7 +161,14 @@ def _measure(
             for job_id, st in zip(job_ids, statuses, strict=True):
                 chunks = [c.seconds or 0.0 for c in repo.chunks_of(s, job_id)]
                 times.append((chunks, float((st["timings"] or {}).get("trajectory_seconds") or 0.0)))
+            runs = spans(s, job_ids, origin)
         busy = sum(sum(c) + t for c, t in times)
+        uses = process_use(runs, 0.0, wall, n)
+        timelines.append(
+            {"workers": n, "wall_s": wall, **timeline_document(runs, uses, {"enqueued": 0.0, "done": wall})}
+        )
+        use_text.append(f"  {n} process(es), seconds from the enqueueing of the submission:")
+        use_text += ["  " + line for line in use_lines(uses, wall)]
         if n == workers[0]:
             jobs_times = times
         rows.append(
@@ -182,6 +195,8 @@ def _measure(
     )
     lines += throughput_lines(rows)
     lines += [f"  {r['workers']} process(es): {r['cpu_s']:.1f} CPU s, {r['cpu_percent']:.0f} % CPU" for r in rows]
+    lines.append("where each process's time went (busy: running tasks; CPU: the share of that it got):")
+    lines += use_text
     if overhead_frame < 0:
         lines.append("(the direct run was slower per triplet than the queued one: the machine's load changed)")
     lines.append(
@@ -221,6 +236,7 @@ def _measure(
         "model": model,
         "batch_model": batch,
         "trajectory_limit_workers": limit,
+        "timelines": timelines,
     }
     return BenchReport(tuple(lines), document)
 

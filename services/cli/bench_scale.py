@@ -36,6 +36,12 @@ def register_bench(bsub: Any) -> None:
     p.add_argument("--simulate", default="1,2,4,8,16,32,64", help="worker counts for the model")
     p.add_argument("--batch", type=int, default=12, help="jobs in the benchmark submission (default 12)")
     p.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
+    p.add_argument(
+        "--timeline",
+        metavar="FILE",
+        help="also write each measurement's timeline to FILE (JSON: every task's process, start, end and CPU "
+        "seconds from the enqueueing, and each process's busy time and idle gaps)",
+    )
     p.set_defaults(handler=_bench_scale)
 
 
@@ -63,4 +69,8 @@ def _bench_scale(args: argparse.Namespace) -> int:
         report = bench_scale(seqs, workers, simulate, _local_workers, chunk_size=args.chunk_size, batch=args.batch)
     except JobFailed as exc:
         raise CliError(str(exc)) from None
+    if args.timeline:
+        from services.io.files import write_json
+
+        write_json(args.timeline, {"timelines": report.document["timelines"]})
     return emit(report, args.json)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import signal
 import subprocess
@@ -65,6 +66,12 @@ def register(sub: Any) -> None:
     )
     r.add_argument("--seed", type=int, default=0)
     r.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
+    r.add_argument(
+        "--timeline",
+        metavar="FILE",
+        help="also write the job's timeline as JSON: each task's process, start, end and CPU seconds, and the "
+        "command's phases, in seconds from the command's start; and print how busy each process was",
+    )
     r.add_argument(
         "--debug-dir",
         metavar="DIR",
@@ -171,6 +178,9 @@ def _env(settings: Any) -> dict[str, str]:
     return env
 
 
+_POOLS = itertools.count()
+
+
 def start_local_workers(settings: Any, n: int, library: str | None = None) -> tuple[subprocess.Popen[bytes], Path]:
     """A local worker pool of ``n`` processes on both queues; its log goes to ``$POSETRELLIS_HOME/logs``.
 
@@ -178,7 +188,9 @@ def start_local_workers(settings: Any, n: int, library: str | None = None) -> tu
     cmd = worker_command("frames,trajectory", n, beat=False, loglevel="INFO", prefix="local")
     logs = Path(settings.home) / "logs"
     logs.mkdir(parents=True, exist_ok=True)
-    log = logs / f"worker-{os.getpid()}.log"
+    # a log of its own per pool: wait_ready looks for the pool's "ready", and a command that starts pools one
+    # after the other (bench scale) found the first pool's and timed the second pool's start-up as work
+    log = logs / f"worker-{os.getpid()}-{next(_POOLS)}.log"
     env = _env(settings)
     if library:
         env["POSETRELLIS_LIBRARY"] = library
@@ -225,6 +237,7 @@ def _run(args: argparse.Namespace) -> int:
 
     if args.workers < 0:
         raise CliError(f"--workers must be 0 or more, got {args.workers}")
+    marks = _Marks()
 
     def configure(chunk_size: int | None) -> Any:
         try:
@@ -255,11 +268,13 @@ def _run(args: argparse.Namespace) -> int:
     started = time.perf_counter()
     with transaction(settings.database_url) as s:
         job_id = submit.create_job(s, submit.record_sequence(s, stored).id, config).id
+    marks.mark("job created")
     # started once the job exists: the pool warms up for it (voxel lookup, empty scene) before forking
     proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     try:
         with transaction(settings.database_url) as s:
             submit.enqueue(s, app, job_id)
+        marks.mark("enqueued")
         bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
 
         def progress(status: dict[str, Any]) -> None:
@@ -275,16 +290,21 @@ def _run(args: argparse.Namespace) -> int:
                     f"the local worker pool exited with code {proc.returncode} (log: {log}); job {job_id} is unfinished"
                 )
 
-        status = job_status.wait(settings, app, job_id, progress, timeout=args.timeout)
+        status = job_status.wait(settings, app, job_id, progress, poll=0.1, timeout=args.timeout)
         bar.close()
+        marks.mark("job done")
     finally:
         if proc is not None:
             stop_local_workers(proc)
+            marks.mark("pool stopped")
     if status["status"] == "failed":
         raise CliError(f"job {job_id} failed: {status['error']}" + (f" (worker log: {log})" if log else ""))
     with transaction(settings.database_url) as s:
         doc = job_status.job_result(s, job_id)
     write_json(args.out, doc)
+    marks.mark("result written")
+    if args.timeline:
+        write_timeline(settings, [job_id], marks, "enqueued", "job done", args.workers or None, args.timeline)
     s = doc["summary"]
 
     def fmt(v: float | None) -> str:
@@ -309,6 +329,52 @@ def _run(args: argparse.Namespace) -> int:
         for path in write_texture_debug(settings, job_id, Path(args.debug_dir)):
             print(f"wrote {path}")
     return 0
+
+
+class _Marks:
+    """Named moments of a command, seconds from its start (the origin of its timeline)."""
+
+    def __init__(self) -> None:
+        from services.persistence.models import utcnow
+
+        self.origin = utcnow()
+        self.t0 = time.perf_counter()
+        self.at: dict[str, float] = {"start": 0.0}
+
+    def mark(self, name: str) -> None:
+        self.at[name] = time.perf_counter() - self.t0
+
+
+def write_timeline(
+    settings: Any, job_ids: list[int], marks: _Marks, start: str, end: str, processes: int | None, out: str
+) -> None:
+    """Write the jobs' timeline (:mod:`services.jobs.timeline`) to ``out`` and print each process's use of the
+    window from mark ``start`` to mark ``end``."""
+    from services.io.files import write_json
+    from services.jobs.timeline import process_use, spans, timeline_document, use_lines
+    from services.persistence.db import transaction
+
+    with transaction(settings.database_url) as s:
+        runs = spans(s, job_ids, marks.origin)
+    a, b = marks.at[start], marks.at[end]
+    uses = process_use(runs, a, b, processes)
+    write_json(out, timeline_document(runs, uses, marks.at))
+    import resource
+
+    # the pool has been stopped and waited for: its processes' CPU is counted among the children's
+    cpu = sum(
+        resource.getrusage(w).ru_utime + resource.getrusage(w).ru_stime
+        for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)
+    )
+    wall = time.perf_counter() - marks.t0
+    phases = ", ".join(f"{name} {t:.1f}" for name, t in marks.at.items())
+    print(f"timeline written to {out}; seconds from the start: {phases}")
+    print(
+        f"CPU of the command and its pool: {cpu:.1f} s over {wall:.1f} s ({100 * cpu / wall:.0f} %); "
+        f"from {start} to {end}:"
+    )
+    for line in use_lines(uses, b - a):
+        print(line)
 
 
 def write_texture_debug(settings: Any, job_id: int, folder: Path) -> list[Path]:

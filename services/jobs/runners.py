@@ -65,6 +65,19 @@ def worker_name() -> str:
     return f"{socket.gethostname()}:{os.getpid()}"
 
 
+class _Run:
+    """A delivery's span for the pool's timeline: started now, recorded with its last transaction."""
+
+    def __init__(self) -> None:
+        self.started = utcnow()
+        self.cpu = time.process_time()
+
+    def record(self, session: Session, job_id: int, kind: str, chunk: int | None, frames: int) -> None:
+        repo.record_task_run(
+            session, job_id, kind, chunk, worker_name(), self.started, utcnow(), time.process_time() - self.cpu, frames
+        )
+
+
 def _job_for_task(session: Session, job_id: int) -> tuple[Job, SequenceRecord] | None:
     job = session.get(Job, job_id)
     if job is None or job.status not in ("queued", "running"):
@@ -94,6 +107,7 @@ def run_detect(
     Two short transactions (start, then store and finish) rather than one around the compute, which
     takes seconds and must not hold locks or a connection meanwhile."""
     url = settings.database_url
+    run = _Run()
     with transaction(url) as s:
         row = repo.start_chunk(s, job_id, chunk, worker_name(), node, task_id, _dead_after(settings))
         if row is None:
@@ -128,6 +142,7 @@ def run_detect(
     seconds = time.perf_counter() - start
     with transaction(url) as s:
         repo.upsert_observations(s, job_id, observations)
+        run.record(s, job_id, "detect", chunk, len(observations))
         if repo.finish_chunk(s, job_id, chunk, seconds):
             return True
         return repo.earlier_chunks_done(s, job_id, chunk)
@@ -180,6 +195,7 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
     the delivery ``task_id`` on the worker ``node`` while it runs (another delivery meanwhile does
     nothing; one that arrives as it stops is caught by the check under the job's lock below)."""
     url = settings.database_url
+    run = _Run()
     with transaction(url) as s:
         found = _job_for_task(s, job_id)
         if found is None or found[0].stage not in ("detect", "trajectory"):
@@ -250,6 +266,7 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
             if saved != k:
                 repo.save_trajectory(s, job_id, stage.state, k)
             repo.record_timing(s, job_id, "trajectory_seconds", spent + time.perf_counter() - start)
+            run.record(s, job_id, "trajectory", None, k - done)
             return
     trajectory_seconds = spent + time.perf_counter() - start
     with transaction(url) as s:
@@ -262,6 +279,7 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
             # SQLite returns naive datetimes (stored as UTC)
             st = started if started.tzinfo else started.replace(tzinfo=UTC)
             wall = (utcnow() - st).total_seconds()
+        run.record(s, job_id, "trajectory", None, k - done)
         repo.finish_job(
             s,
             job_id,

@@ -167,6 +167,28 @@ class JobChunk(Base):
     """The Celery task id of the delivery holding it: another delivery finds it held and does nothing."""
 
 
+class TaskRun(Base):
+    """One delivery that did work for a job: a chunk of stage 1 (``kind`` detect) or one stretch of the trajectory
+    stage (``kind`` trajectory, ``chunk`` null: the stage runs in several deliveries while stage 1 goes on).
+    The pool's timeline (:mod:`services.jobs.timeline`)."""
+
+    __tablename__ = "task_runs"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), index=True)
+    kind: Mapped[str] = mapped_column(String(20))
+    chunk: Mapped[int | None] = mapped_column(Integer, nullable=True)
+    worker: Mapped[str] = mapped_column(String(200))
+    """``host:pid`` of the process that ran it."""
+    started_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    finished_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    cpu_seconds: Mapped[float] = mapped_column(Float)
+    """CPU time (user and system) of the process over the run: below the wall time when the process waited
+    (for the database, or for a core other work held)."""
+    frames: Mapped[int] = mapped_column(Integer)
+    """Frames the run processed (stage 1: its chunk's; trajectory: those it stepped through)."""
+
+
 class Worker(Base):
     """A running worker's liveness: each ``posetrellis worker`` (Celery node) writes ``last_seen`` every
     ``POSETRELLIS_HEARTBEAT_SECONDS``; work held by a node silent for ``POSETRELLIS_WORKER_DEAD_SECONDS``

@@ -27,6 +27,7 @@ from services.persistence.models import (
     Library,
     SequenceRecord,
     Submission,
+    TaskRun,
     User,
     Worker,
     utcnow,
@@ -563,6 +564,42 @@ def record_timing(session: Session, job_id: int, name: str, seconds: float) -> N
     job = session.get(Job, job_id)
     if job is not None:
         job.timings = {**(job.timings or {}), name: float(seconds)}
+
+
+def record_task_run(
+    session: Session,
+    job_id: int,
+    kind: str,
+    chunk: int | None,
+    worker: str,
+    started: datetime,
+    finished: datetime,
+    cpu_seconds: float,
+    frames: int,
+) -> None:
+    """Record that a delivery did work for a job (a row of the pool's timeline, :class:`TaskRun`)."""
+    session.add(
+        TaskRun(
+            job_id=job_id,
+            kind=kind,
+            chunk=chunk,
+            worker=worker,
+            started_at=started,
+            finished_at=finished,
+            cpu_seconds=float(cpu_seconds),
+            frames=int(frames),
+        )
+    )
+
+
+def task_runs(session: Session, job_ids: Iterable[int]) -> list[TaskRun]:
+    """The task runs of the jobs, by start time."""
+    ids = [int(j) for j in job_ids]
+    if not ids:
+        return []
+    return list(
+        session.scalars(select(TaskRun).where(TaskRun.job_id.in_(ids)).order_by(TaskRun.started_at, TaskRun.id))
+    )
 
 
 def touch_trajectory(session: Session, job_id: int, frames_tracked: int | None = None) -> None:

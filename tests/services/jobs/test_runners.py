@@ -10,6 +10,8 @@ import pytest
 from services.io.sequence import open_sequence
 from services.jobs import runners
 from services.jobs.configure import library_ref
+from services.persistence import repositories as repo
+from services.persistence.db import transaction
 from services.pipeline.config import job_config
 from services.pipeline.run import run_direct
 from services.settings import Settings
@@ -55,6 +57,19 @@ def test_the_trajectory_stage_goes_on_as_chunks_finish(tmp_path, scene, name, re
     runners.run_trajectory(settings, job_id, "n@h", "t2")
     assert dep.job(job_id).status == "done"
     assert comparable(dep.result(job_id)) == comparable(reference)
+    # every delivery that did work is on the timeline, in order, with the frames it processed
+    with transaction(settings.database_url) as s:
+        runs = repo.task_runs(s, [job_id])
+        got = [(r.kind, r.chunk, r.frames, r.worker == runners.worker_name()) for r in runs]
+        assert all(r.finished_at >= r.started_at and r.cpu_seconds > 0 for r in runs)
+    assert got == [
+        ("detect", 0, 4, True),
+        ("trajectory", None, 4, True),
+        ("detect", 2, 4, True),
+        ("trajectory", None, 0, True),
+        ("detect", 1, 4, True),
+        ("trajectory", None, 8, True),
+    ]
 
 
 def test_chunks_are_sized_to_the_pool():

@@ -20,6 +20,7 @@ TABLES = {
     "frame_evaluations",
     "libraries",
     "workers",
+    "task_runs",
 }
 
 
