@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import socket
 import sys
+import threading
 from typing import Any, ClassVar
 
 from services.threads import default_single_threaded
@@ -14,7 +15,7 @@ from services.threads import default_single_threaded
 default_single_threaded()
 
 from celery import Celery, bootsteps  # noqa: E402
-from celery.signals import worker_init, worker_process_init  # noqa: E402
+from celery.signals import worker_init, worker_process_init, worker_shutdown  # noqa: E402
 from celery.utils.log import get_logger  # noqa: E402
 
 from services.jobs import recovery  # noqa: E402
@@ -34,8 +35,12 @@ class Liveness(bootsteps.StartStopStep):
     the recovery of work that dead workers held (:func:`services.jobs.recovery.reconcile`): no separate
     beat process is needed for a killed worker's chunks to be sent again within seconds.
 
-    Runs in the main process (the pool processes may all be busy), on the worker's timer: the event loop
-    with Redis, a timer thread with the embedded broker, hence a database engine of its own."""
+    Runs in the main process (the pool processes may all be busy), on the worker's timer (the event loop with
+    Redis, a timer thread with the embedded broker, hence a database engine of its own), and from the
+    moment the worker is told to stop on a thread of its own until it has stopped: a warm shutdown stops
+    this step before the pool has finished its running tasks, and a worker that stopped beating then (or
+    removed its row) had its running chunks sent again after ``POSETRELLIS_WORKER_DEAD_SECONDS`` and
+    computed twice at once. (No thread before that: the pool forks replacement processes while it runs.)"""
 
     requires: ClassVar[set[str]] = {"celery.worker.components:Timer"}
 
@@ -45,6 +50,8 @@ class Liveness(bootsteps.StartStopStep):
         self.name = ""
         self.queues = ""
         self.factory: Any = None
+        self.stopped = threading.Event()
+        self.thread: threading.Thread | None = None
 
     def start(self, worker: Any) -> None:
         settings = get_settings()
@@ -53,17 +60,32 @@ class Liveness(bootsteps.StartStopStep):
         self.factory = private_session_factory(settings.database_url)
         self._beat(reconcile=False)
         self.tref = worker.timer.call_repeatedly(settings.heartbeat_seconds, self._beat, priority=10)
+        worker_shutdown.connect(self._finish, weak=False)
 
     def stop(self, worker: Any) -> None:
         if self.tref is not None:
             self.tref.cancel()
             self.tref = None
+        if self.thread is None and self.factory is not None:
+            every = get_settings().heartbeat_seconds
+            self.thread = threading.Thread(target=self._loop, args=(every,), name="liveness", daemon=True)
+            self.thread.start()
+
+    def _finish(self, **_: object) -> None:
+        # the worker has stopped (a warm shutdown: its pool has finished every task it held)
+        self.stopped.set()
+        if self.thread is not None:
+            self.thread.join(timeout=30)
         if self.factory is not None:
             try:
                 with self.factory.begin() as s:
                     repo.forget_worker(s, self.name)
             except Exception:  # shutting down: the row then simply goes silent
                 log.warning("could not remove worker %s from the workers table", self.name)
+
+    def _loop(self, every: float) -> None:
+        while not self.stopped.wait(every):
+            self._beat()
 
     def _beat(self, reconcile: bool = True) -> None:
         settings = get_settings()

@@ -211,10 +211,13 @@ def wait_ready(proc: subprocess.Popen[bytes], log: Path, timeout: float = 120.0)
     raise CliError(f"the local worker pool was not ready after {timeout:g} s (log: {log})")
 
 
-def stop_local_workers(proc: subprocess.Popen[bytes]) -> None:
+def stop_local_workers(proc: subprocess.Popen[bytes], signalled: bool = False) -> None:
+    """Stop a pool (warm shutdown: its running tasks finish first) and wait for it; ``signalled``: it was
+    asked to stop already (a second SIGTERM would not hurry Celery's shutdown)."""
     if proc.poll() is not None:
         return
-    proc.send_signal(signal.SIGTERM)
+    if not signalled:
+        proc.send_signal(signal.SIGTERM)
     try:
         proc.wait(timeout=30)
     except subprocess.TimeoutExpired:
@@ -230,6 +233,7 @@ def _run(args: argparse.Namespace) -> int:
     from services.jobs import submit
     from services.jobs.configure import pool_chunk_size, resolve_config
     from services.jobs.queue import client
+    from services.persistence import repositories as repo
     from services.persistence.db import transaction
     from services.persistence.schema import upgrade_database
     from services.persistence.storage import store_sequence
@@ -271,6 +275,7 @@ def _run(args: argparse.Namespace) -> int:
     marks.mark("job created")
     # started once the job exists: the pool warms up for it (voxel lookup, empty scene) before forking
     proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
+    stopping = False
     try:
         with transaction(settings.database_url) as s:
             submit.enqueue(s, app, job_id)
@@ -278,6 +283,7 @@ def _run(args: argparse.Namespace) -> int:
         bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
 
         def progress(status: dict[str, Any]) -> None:
+            nonlocal proc, log, stopping
             total = 2 * max(status["frames_total"], 1)
             bar.total = total
             bar.n = status["frames_detected"] + status["frames_tracked"]
@@ -285,17 +291,36 @@ def _run(args: argparse.Namespace) -> int:
                 f"{status['stage']}: {status['frames_detected']} detected, {status['frames_tracked']} tracked"
             )
             bar.refresh()
-            if proc is not None and proc.poll() is not None:
-                raise CliError(
-                    f"the local worker pool exited with code {proc.returncode} (log: {log}); job {job_id} is unfinished"
-                )
+            if proc is None:
+                return
+            if proc.poll() is not None:
+                with transaction(settings.database_url) as s:
+                    finished = job_status.job_status(s, job_id)["status"] in ("done", "failed")
+                if finished:
+                    return
+                if not stopping:
+                    raise CliError(
+                        f"the local worker pool exited with code {proc.returncode} (log: {log}); job {job_id} is "
+                        "unfinished"
+                    )
+                # it stopped on our word and work came back (a task retried, a message sent again): a new pool
+                proc, log = start_local_workers(settings, args.workers, config.library)
+                stopping = False
+            elif not stopping:
+                with transaction(settings.database_url) as s:
+                    stopping = repo.last_work_held(s, job_id)
+                if stopping:
+                    # Celery's warm shutdown takes seconds (polling loops, threads' sleeps): it goes on while the
+                    # last tasks, which it lets finish, finish the job
+                    proc.send_signal(signal.SIGTERM)
+                    marks.mark("pool asked to stop")
 
         status = job_status.wait(settings, app, job_id, progress, poll=0.1, timeout=args.timeout)
         bar.close()
         marks.mark("job done")
     finally:
         if proc is not None:
-            stop_local_workers(proc)
+            stop_local_workers(proc, signalled=stopping)
             marks.mark("pool stopped")
     if status["status"] == "failed":
         raise CliError(f"job {job_id} failed: {status['error']}" + (f" (worker log: {log})" if log else ""))

@@ -25,8 +25,9 @@ from services.persistence.models import Job, SequenceRecord, utcnow
 from services.pipeline.config import PipelineConfig
 from services.pipeline.frames import sequence_backgrounds
 from services.pipeline.papf import papf_counts
+from services.pipeline.records import FrameObservation
 from services.pipeline.result import summary_of
-from services.pipeline.stages import detect_chunk
+from services.pipeline.stages import detect_frames
 from services.pipeline.temporal import TemporalStage, prediction_counts, stage_two
 from services.settings import Settings
 
@@ -35,7 +36,7 @@ RESULT_BATCH_FRAMES = 5
 
 
 PROGRESS_SECONDS = 1.0
-"""A per-frame task records the frames of its chunk done so far at most this often."""
+"""A per-frame task stores the frames of its chunk done so far (and its progress) at most this often."""
 
 
 class JobFailed(Exception):
@@ -122,26 +123,29 @@ def run_detect(
     seq = _open(path)
     indices = [i for i in seq.indices if first <= i <= last]
     start = time.perf_counter()
-    reported = [start]
-
-    def progress(done: int) -> None:
-        # a short transaction of its own, at most every PROGRESS_SECONDS: progress moves per frame
-        now = time.perf_counter()
-        if done < len(indices) and now - reported[0] >= PROGRESS_SECONDS:
-            reported[0] = now
-            with transaction(url) as s:
-                repo.chunk_progress(s, job_id, chunk, done)
-
+    reported = start
+    observations: list[FrameObservation] = []
+    stored = 0
     try:
         library = None if config.library is None else _library(config)
-        observations = detect_chunk(
-            seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library, progress
-        )
+        for obs in detect_frames(
+            seq.read_frame, seq.rig, indices, seq.indices, config, sequence_backgrounds(seq), library
+        ):
+            observations.append(obs)
+            now = time.perf_counter()
+            if len(observations) < len(indices) and now - reported >= PROGRESS_SECONDS:
+                # the frames done so far, and the progress, in a short transaction of their own: the trajectory
+                # stage can go on with them while this chunk runs (upserts: a redelivery stores the same rows)
+                reported = now
+                with transaction(url) as s:
+                    repo.upsert_observations(s, job_id, observations[stored:])
+                    repo.chunk_progress(s, job_id, chunk, len(observations))
+                stored = len(observations)
     except (ValueError, OSError) as exc:
         raise JobFailed(f"frames {first}-{last}: {exc}") from exc
     seconds = time.perf_counter() - start
     with transaction(url) as s:
-        repo.upsert_observations(s, job_id, observations)
+        repo.upsert_observations(s, job_id, observations[stored:])
         run.record(s, job_id, "detect", chunk, len(observations))
         if repo.finish_chunk(s, job_id, chunk, seconds):
             return True
@@ -225,7 +229,7 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
         raise JobFailed(str(exc)) from exc
     start = time.perf_counter()
     saved = done
-    k = done
+    k = from_k = done
     with transaction(url) as s:
         ready, complete = _ready(s, job_id, all_indices)
     while True:
@@ -255,6 +259,13 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
                     repo.touch_trajectory(s, job_id, k)
         if complete and k >= len(all_indices):
             break
+        waited = _follow(settings, job_id, all_indices, k, run, from_k)
+        if waited is not None:
+            ready, complete, idle = waited
+            spent -= idle
+            run, from_k = _Run(), k
+            if len(ready) > k or complete:
+                continue
         with transaction(url) as s:
             # let go first (the write takes the job's row lock, which a finishing chunk also takes), then
             # look again: a chunk that finished meanwhile either is seen here or sends the task afresh
@@ -266,7 +277,7 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
             if saved != k:
                 repo.save_trajectory(s, job_id, stage.state, k)
             repo.record_timing(s, job_id, "trajectory_seconds", spent + time.perf_counter() - start)
-            run.record(s, job_id, "trajectory", None, k - done)
+            run.record(s, job_id, "trajectory", None, k - from_k)
             return
     trajectory_seconds = spent + time.perf_counter() - start
     with transaction(url) as s:
@@ -279,7 +290,7 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
             # SQLite returns naive datetimes (stored as UTC)
             st = started if started.tzinfo else started.replace(tzinfo=UTC)
             wall = (utcnow() - st).total_seconds()
-        run.record(s, job_id, "trajectory", None, k - done)
+        run.record(s, job_id, "trajectory", None, k - from_k)
         repo.finish_job(
             s,
             job_id,
@@ -292,6 +303,37 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
                 "papf": papf_counts(stage),
             },
         )
+
+
+FOLLOW_POLL_SECONDS = 0.1
+"""A trajectory stage following a running chunk looks for its next stored frames this often."""
+
+
+def _follow(
+    settings: Settings, job_id: int, all_indices: list[int], k: int, run: _Run, from_k: int
+) -> tuple[list[int], bool, float] | None:
+    """Wait in the task for the frames of the job's running chunks, while waiting costs nothing: the job is the
+    only unfinished one and none of its chunks waits for a process (the pool would otherwise be idle; a
+    released stage would only be sent again when the chunk ends, and the frames it stores as it goes would
+    wait for it). Returns the ready frames, whether stage 1 is over, and the seconds waited, once there are
+    frames beyond ``k`` or stage 1 is over; None at once when waiting is not free, or after waiting
+    ``stall_seconds`` for nothing (the caller then lets the stage go). The work done so far is recorded as
+    its own task run first: the wait is idle time on the timeline."""
+    url = settings.database_url
+    with transaction(url) as s:
+        if not repo.only_job_running_chunks(s, job_id):
+            return None
+        run.record(s, job_id, "trajectory", None, k - from_k)
+    began = time.perf_counter()
+    while time.perf_counter() - began < settings.stall_seconds:
+        time.sleep(FOLLOW_POLL_SECONDS)
+        with transaction(url) as s:
+            ready, complete = _ready(s, job_id, all_indices)
+            if len(ready) > k or complete:
+                return ready, complete, time.perf_counter() - began
+            if not repo.only_job_running_chunks(s, job_id):
+                break
+    return [], False, time.perf_counter() - began
 
 
 def warm_up(settings: Settings, library: str | None = None, jobs: int = 8) -> list[int]:

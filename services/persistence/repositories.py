@@ -396,8 +396,18 @@ def finish_chunk(session: Session, job_id: int, chunk: int, seconds: float) -> b
     # lock the job row before counting: two chunks finishing at once on PostgreSQL (read committed)
     # each counted before the other committed, and the later writer stored its stale count
     session.execute(select(Job.id).where(Job.id == job_id).with_for_update())
+    # the frames of done chunks only: running chunks store theirs as they go, and count as in progress
     done = session.scalar(
-        select(func.count()).select_from(FrameObservationRow).where(FrameObservationRow.job_id == job_id)
+        select(func.count())
+        .select_from(FrameObservationRow)
+        .join(
+            JobChunk,
+            and_(
+                JobChunk.job_id == FrameObservationRow.job_id,
+                FrameObservationRow.frame_index.between(JobChunk.first_index, JobChunk.last_index),
+            ),
+        )
+        .where(FrameObservationRow.job_id == job_id, JobChunk.status == "done")
     )
     session.execute(update(Job).where(Job.id == job_id).values(frames_detected=int(done or 0)))
     remaining = session.scalar(
@@ -519,6 +529,35 @@ def release_trajectory(session: Session, job_id: int, task_id: str | None) -> No
         .values(trajectory_node=None, trajectory_task=None)
         .execution_options(synchronize_session=False)
     )
+
+
+def only_job_running_chunks(session: Session, job_id: int) -> bool:
+    """Whether the job is the only unfinished one and every chunk of it not done is running (none waits for a
+    process, at least one runs): its trajectory stage then waits for their frames at no cost to other work."""
+    active = ("queued", "running")
+    others = session.scalar(select(func.count()).select_from(Job).where(Job.status.in_(active), Job.id != job_id))
+    if others or not job_active(session, job_id):
+        return False
+    statuses = set(session.scalars(select(JobChunk.status).where(JobChunk.job_id == job_id, JobChunk.status != "done")))
+    return statuses == {"running"}
+
+
+def last_work_held(session: Session, job_id: int) -> bool:
+    """Whether the job is the only unfinished one, none of its chunks waits for a process, and its trajectory
+    stage is held: what is left of it is in the hands of running deliveries (the stage follows the running
+    chunks' frames to the end, :func:`only_job_running_chunks`), so no message of it waits for a worker."""
+    job = session.get(Job, job_id, populate_existing=True)
+    if job is None or job.status not in ("queued", "running") or job.trajectory_node is None:
+        return False
+    others = session.scalar(
+        select(func.count()).select_from(Job).where(Job.status.in_(("queued", "running")), Job.id != job_id)
+    )
+    waiting = session.scalar(
+        select(func.count())
+        .select_from(JobChunk)
+        .where(JobChunk.job_id == job_id, JobChunk.status.in_(("pending", "queued")))
+    )
+    return not others and not waiting
 
 
 def earlier_chunks_done(session: Session, job_id: int, chunk: int) -> bool:

@@ -15,7 +15,7 @@ emitting :class:`~services.pipeline.records.PersonAnswer` records as it goes.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -140,7 +140,7 @@ def detect_frame(
     return tuple(people)
 
 
-def detect_chunk(
+def detect_frames(
     read_frame: ReadFrame,
     rig: Rig,
     chunk: Sequence[int],
@@ -148,18 +148,17 @@ def detect_chunk(
     config: PipelineConfig,
     backgrounds: Mapping[str, Sequence[NDArray[np.uint8]]] | None = None,
     library: Library | None = None,
-    progress: Callable[[int], None] | None = None,
-) -> list[FrameObservation]:
-    """Stage 1 for one chunk of frame indices (one of :func:`services.pipeline.config.job_chunks`).
+) -> Iterator[FrameObservation]:
+    """Stage 1 for one chunk of frame indices (one of :func:`services.pipeline.config.job_chunks`), frame
+    by frame: each frame is pre-processed (the background model warmed up from the frames before the
+    chunk), then its people go through :func:`detect_frame`, and its record is yielded at once (a job
+    stores it while the chunk goes on, so that its trajectory stage can follow).
 
-    Each frame is pre-processed (the background model warmed up from the frames before the chunk),
-    then its people go through :func:`detect_frame`; ``progress`` is called with the number of frames
-    done after each one.
-
-    Returns
-    -------
-    list of FrameObservation
-        One per frame of the chunk, in order; ``seconds`` is the chunk's compute time per frame.
+    Yields
+    ------
+    FrameObservation
+        One per frame of the chunk, in order; ``seconds`` is the frame's own compute time (the first
+        frame's includes the chunk's seeding and warm-up).
 
     Raises
     ------
@@ -171,26 +170,48 @@ def detect_chunk(
         raise ValueError("detect_chunk needs the library exactly when the configuration names one")
     frames = [int(i) for i in chunk]
     if not frames:
-        return []
+        return
     start = time.perf_counter()
     # frame by frame, so that a chunk's pre-processed frames (full-size masks) are not all held at once
     pre = Preprocessor(read_frame, rig, list(all_indices), config.preprocess, backgrounds)
-    out = []
     for index in frames:
         fp = pre.process(index)
-        out.append((fp, detect_frame(fp, rig, config, library)))
-        if progress is not None:
-            progress(len(out))
-    per_frame = (time.perf_counter() - start) / len(frames)
-    return [
-        FrameObservation(
+        people = detect_frame(fp, rig, config, library)
+        now = time.perf_counter()
+        yield FrameObservation(
             index=int(fp.index),
             people=people,
             timings_ms={k: float(v) for k, v in fp.timings_ms.items()},
-            seconds=per_frame,
+            seconds=now - start,
         )
-        for fp, people in out
-    ]
+        start = time.perf_counter()
+
+
+def detect_chunk(
+    read_frame: ReadFrame,
+    rig: Rig,
+    chunk: Sequence[int],
+    all_indices: Sequence[int],
+    config: PipelineConfig,
+    backgrounds: Mapping[str, Sequence[NDArray[np.uint8]]] | None = None,
+    library: Library | None = None,
+    progress: Callable[[int], None] | None = None,
+) -> list[FrameObservation]:
+    """:func:`detect_frames` of a whole chunk; ``progress`` is called with the number of frames done after
+    each one.
+
+    Returns
+    -------
+    list of FrameObservation
+        One per frame of the chunk, in order; ``seconds`` is the chunk's compute time per frame.
+    """
+    out = []
+    for obs in detect_frames(read_frame, rig, chunk, all_indices, config, backgrounds, library):
+        out.append(obs)
+        if progress is not None:
+            progress(len(out))
+    per_frame = sum(o.seconds for o in out) / max(len(out), 1)
+    return [replace(o, seconds=per_frame) for o in out]
 
 
 def _finite_or_none(x: float) -> float | None:

@@ -18,7 +18,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import gamma as gamma_dist
+from scipy.special import gammaincinv
 
 from services.body.model import PART_GROUPS
 from services.verify.gamma import Gamma
@@ -101,7 +101,8 @@ def part_thresholds(parts: Mapping[str, Gamma], cameras: int, quantile: float) -
     out = np.empty(len(GROUP_NAMES))
     for g, name in enumerate(GROUP_NAMES):
         s = parts[name].summed(int(cameras))
-        d = float(gamma_dist.ppf(quantile, a=s.k, scale=s.theta))
+        # the gamma quantile as scipy.stats.gamma.ppf computes it (scipy.stats alone took a second to import)
+        d = float(s.theta * gammaincinv(s.k, quantile))
         out[g] = float(s.log_likelihood(d)) / cameras
     return out
 

@@ -99,3 +99,68 @@ def test_a_worker_warms_up_for_the_unfinished_jobs(tmp_path, scene):
     lookup = next(iter(pipeline._LOOKUPS.values()))
     with open_sequence(scene) as seq:
         assert pipeline.lookup_for(seq.rig, job_config("single").preprocess) is lookup
+
+
+def test_the_trajectory_stage_follows_the_last_running_chunk_frame_by_frame(tmp_path, scene, monkeypatch):
+    """The stage takes the frames a running chunk stores as it goes, in the same delivery, and finishes the job
+    when the chunk ends; with another job waiting it lets go instead (its process may be needed)."""
+    import threading
+    import time
+
+    from services.persistence.models import Job
+
+    config = job_config("single", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}, chunk_size=4)
+    with open_sequence(scene) as seq:
+        reference = run_direct(seq, config)
+    settings = Settings(home=tmp_path / "home")
+    settings.ensure_home()
+    dep = Deployment(settings, tmp_path)
+    job_id = dep.submit(scene, config)
+    assert runners.run_detect(settings, job_id, 0, "n@h", "d0") is True
+    assert runners.run_detect(settings, job_id, 1, "n@h", "d1") is True
+    monkeypatch.setattr(runners, "PROGRESS_SECONDS", 0.0)  # every frame stored as it is done
+    following = threading.Event()
+    real_wait, real_frames = repo.only_job_running_chunks, runners.detect_frames
+
+    def waiting(s, job):
+        free = real_wait(s, job)
+        if free:
+            following.set()
+        return free
+
+    def frames(*args, **kwargs):
+        # the chunk's first frame, then the rest once the trajectory stage waits for them
+        for n, obs in enumerate(real_frames(*args, **kwargs)):
+            if n == 1:
+                assert following.wait(60)
+            yield obs
+
+    monkeypatch.setattr(repo, "only_job_running_chunks", waiting)
+    monkeypatch.setattr(runners, "detect_frames", frames)
+    chunk = threading.Thread(target=runners.run_detect, args=(settings, job_id, 2, "n@h", "d2"))
+    chunk.start()
+    while dep.chunks(job_id)[2].status != "running":
+        time.sleep(0.01)
+    runners.run_trajectory(settings, job_id, "n@h", "t0")  # one delivery: to the end of the job
+    chunk.join()
+    assert dep.job(job_id).status == "done" and following.is_set()
+    assert comparable(dep.result(job_id)) == comparable(reference)
+    with transaction(settings.database_url) as s:
+        runs = [r.frames for r in repo.task_runs(s, [job_id]) if r.kind == "trajectory"]
+        # the frames of the two done chunks, then the running one's as they came (the wait is no task run)
+        assert runs[0] >= 8 and sum(runs) == 12 and len(runs) >= 2
+
+    # the same with another job waiting for the pool: the stage lets go after the frames stored so far
+    monkeypatch.setattr(runners, "detect_frames", real_frames)
+    job_id = dep.submit(scene, config)
+    dep.submit(scene, config)
+    assert runners.run_detect(settings, job_id, 0, "n@h", "e0") is True
+    assert runners.run_detect(settings, job_id, 1, "n@h", "e1") is True
+    with transaction(settings.database_url) as s:
+        assert repo.start_chunk(s, job_id, 2, "w", "n@h", "e2") is not None
+    following.clear()
+    runners.run_trajectory(settings, job_id, "n@h", "t1")
+    with transaction(settings.database_url) as s:
+        job = s.get(Job, job_id)
+        assert (job.status, job.frames_tracked, job.trajectory_node) == ("running", 8, None)
+    assert not following.is_set()

@@ -289,3 +289,43 @@ def test_tokens_are_stored_hashed_and_resolve_to_their_user(db_url):
             repo.create_user(s, "ada")
         with pytest.raises(ValueError, match="1 to 100 characters"):
             repo.create_user(s, " ")
+
+
+def test_frames_a_running_chunk_stores_as_it_goes_count_once_it_is_done(db_url):
+    with transaction(db_url) as s:
+        job_id = make_job(s).id
+        assert repo.start_chunk(s, job_id, 0, "w1") is not None
+        assert repo.start_chunk(s, job_id, 1, "w2") is not None
+        repo.upsert_observations(s, job_id, empty_frames(10, 14))  # chunk 1's first frames, while it runs
+        repo.chunk_progress(s, job_id, 1, 4)
+        repo.upsert_observations(s, job_id, empty_frames(0, 10))
+        assert repo.finish_chunk(s, job_id, 0, 1.0) is False
+        # the running chunk's frames are progress (frames_done), not yet detected frames
+        assert s.get(Job, job_id).frames_detected == 10 and repo.frames_in_progress(s, job_id) == 4
+        repo.upsert_observations(s, job_id, empty_frames(14, 20))
+        assert repo.finish_chunk(s, job_id, 1, 1.0) is True
+        assert s.get(Job, job_id).frames_detected == 20
+
+
+def test_the_trajectory_stage_may_wait_for_running_chunks_only_when_nothing_else_waits(db_url):
+    with transaction(db_url) as s:
+        job_id = make_job(s).id
+        repo.heartbeat(s, "a@host", "host", 11, "frames,trajectory")
+        repo.mark_chunks_queued(s, job_id, [0, 1])
+        assert repo.start_chunk(s, job_id, 0, "w1", "a@host", "d0") is not None
+        # chunk 1 waits for a process: a stage waiting would keep one from it
+        assert not repo.only_job_running_chunks(s, job_id) and not repo.last_work_held(s, job_id)
+        assert repo.start_chunk(s, job_id, 1, "w2", "a@host", "d1") is not None
+        assert repo.only_job_running_chunks(s, job_id)
+        assert not repo.last_work_held(s, job_id)  # nobody holds the stage: the last chunk must send it
+        assert repo.claim_trajectory(s, job_id, "a@host", "t0")
+        assert repo.last_work_held(s, job_id)
+        other = make_job(s).id  # another job waiting for the pool
+        assert not repo.only_job_running_chunks(s, job_id) and not repo.last_work_held(s, job_id)
+        repo.fail_job(s, other, "gone")
+        assert repo.only_job_running_chunks(s, job_id) and repo.last_work_held(s, job_id)
+        repo.upsert_observations(s, job_id, empty_frames(0, 20))
+        assert repo.finish_chunk(s, job_id, 0, 1.0) is False
+        assert repo.finish_chunk(s, job_id, 1, 1.0) is True
+        # stage 1 is over: nothing to wait for, and what is left is the held stage's
+        assert not repo.only_job_running_chunks(s, job_id) and repo.last_work_held(s, job_id)
