@@ -12,7 +12,7 @@ from api.routes.jobs import create, job_config, job_out, library_names
 from api.routes.sequences import owned_sequence
 from services.bench.table import table_rows
 from services.jobs import submit
-from services.jobs.status import job_result
+from services.jobs.status import table_inputs
 from services.persistence import repositories as repo
 from services.persistence.models import SequenceRecord, Submission, User
 
@@ -27,14 +27,14 @@ def benchmark_out(session: Session, sub: Submission) -> BenchmarkOut:
         BenchmarkRow(sequence_id=o.sequence_id, config=o.config, job_id=o.id, status=o.status, summary=o.summary)
         for o in sorted(outs, key=lambda o: (o.sequence_id, o.config))
     ]
-    results, failed, seq_names = [], [], {}
+    failed, seq_names = [], {}
     for j in jobs:
         seq = session.get(SequenceRecord, j.sequence_id)
         seq_names[j.sequence_id] = seq.name if seq is not None else str(j.sequence_id)
-        if j.status == "done":
-            results.append(job_result(session, j.id))
-        elif j.status == "failed":
+        if j.status == "failed":
             failed.append({"config": j.config_name, "sequence": seq_names[j.sequence_id], "error": j.error or "failed"})
+    # each finished job's table input is built from its result once and kept with it
+    results = table_inputs(session, jobs)
     order = list(dict.fromkeys(seq_names[k] for k in sorted(seq_names)))
     table = [TableRow(**r) for r in table_rows(results, list(sub.configs), failed=failed, sequences=order)]
     return BenchmarkOut(

@@ -129,7 +129,8 @@ def table_rows(
 
     Parameters
     ----------
-    results : result documents of done jobs (``GET /jobs/{id}/result``), any order
+    results : result documents of done jobs (``GET /jobs/{id}/result``), or their
+        :func:`~services.pipeline.result.table_input`, any order
     configs : the rows' configurations, in order (default Table 1's)
     unavailable : configuration -> why it cannot run (the job configuration's refusal); its rows say
         ``"not available: <reason>"``

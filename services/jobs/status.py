@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from celery import Celery
@@ -14,7 +14,7 @@ from services.jobs.recovery import reconcile
 from services.persistence import repositories as repo
 from services.persistence.db import dispose_engines, transaction
 from services.persistence.models import Job, SequenceRecord
-from services.pipeline.result import build_result
+from services.pipeline.result import build_result, table_input
 from services.settings import Settings
 
 
@@ -95,6 +95,25 @@ def job_result(session: Session, job_id: int) -> dict[str, Any]:
         job=describe_job(job),
         predictions=predictions,
     )
+
+
+def table_inputs(session: Session, jobs: Sequence[Job]) -> list[dict[str, Any]]:
+    """The table inputs (:func:`~services.pipeline.result.table_input`) of the finished jobs among ``jobs``, in
+    their order: each is built from the job's result document once and kept with the job (a finished job's
+    result does not change), so that a benchmark's table does not rebuild every result on each request."""
+    out = []
+    for job in jobs:
+        if job.status != "done":
+            continue
+        if job.table_input is None:
+            doc = table_input(job_result(session, job.id))
+            # the table's rows are the configurations the benchmark asked for: a track-only job runs the single
+            # configuration without a library, and its result names that
+            doc["config"]["name"] = job.config_name
+            job.table_input = doc
+            session.flush()
+        out.append(dict(job.table_input))
+    return out
 
 
 def wait(

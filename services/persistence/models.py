@@ -139,6 +139,9 @@ class Job(Base):
     """The worker (its unique Celery node name, a ``workers`` row) running the trajectory stage now."""
     trajectory_task: Mapped[str | None] = mapped_column(String(64), nullable=True)
     """The Celery task id of that delivery: another delivery finds the stage held and does nothing."""
+    table_input: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    """What a benchmark's table reads of the finished job's result (:func:`services.pipeline.result.table_input`),
+    stored the first time it is asked for (null until then)."""
 
 
 class JobChunk(Base):

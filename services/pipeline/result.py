@@ -122,3 +122,43 @@ def build_result(
         "predictions": None if predictions is None else dict(predictions),
         "frames": frames,
     }
+
+
+TABLE_SUMMARY_KEYS = ("frames", "seconds_per_triplet", "person_frames_truth", "answered", "missed", "false_answers")
+TABLE_TIMING_KEYS = ("detect_task_seconds", "trajectory_seconds")
+
+
+def table_input(result: Mapping[str, Any]) -> dict[str, Any]:
+    """What :func:`services.bench.table.row_of` reads of a result document, in the same shape: the
+    configuration's and sequence's names, the summary's counts and seconds, the job's id and stage timings,
+    and each answered person's on-line and smoothed errors (frames without people left out). A finished
+    job's is kept with it (:func:`services.jobs.status.table_inputs`), so that a benchmark's table is not
+    rebuilt from every job's whole result on each request."""
+    job = result.get("job") or {}
+    timings = job.get("timings") or {}
+    frames = []
+    for frame in result["frames"]:
+        people = [
+            {
+                "error_cm": p.get("error_cm"),
+                "smoothed": None if p.get("smoothed") is None else {"error_cm": p["smoothed"].get("error_cm")},
+            }
+            for p in frame.get("people") or ()
+        ]
+        if people:
+            frames.append({"people": people})
+    return {
+        "config": {"name": result["config"]["name"]},
+        "sequence": {"name": result["sequence"]["name"]},
+        "summary": {k: result["summary"].get(k) for k in TABLE_SUMMARY_KEYS},
+        "job": {"id": job.get("id"), "timings": {k: timings.get(k) for k in TABLE_TIMING_KEYS}},
+        "frames": frames,
+    }
+
+
+def result_content(doc: Mapping[str, Any]) -> dict[str, Any]:
+    """A result document without what legitimately differs between runs of the same job (its timings, the ids of
+    the job and the sequence): two runs that computed the same thing give equal contents."""
+    summary = {k: v for k, v in doc["summary"].items() if k != "seconds_per_triplet"}
+    frames = [{"index": f["index"], "people": [dict(p) for p in f["people"]]} for f in doc["frames"]]
+    return {"summary": summary, "frames": frames, "config": dict(doc["config"])}

@@ -196,3 +196,21 @@ def test_bench_reference_cli_prints_per_joint_distances(tmp_path, capsys):
     doc = json.loads((tmp_path / "d.json").read_text())
     assert doc["joints"]["l_elbow"]["median_cm"] == pytest.approx(2.0)
     assert main(["bench", "reference", str(tmp_path / "r.json")]) == 2
+
+
+def test_the_rows_from_the_stored_table_inputs_equal_those_from_the_whole_results():
+    from services.pipeline.result import table_input
+
+    results = [
+        result("s-det", "b", [10.0, 20.0, None], missed=1, seconds=1.0, job=2),
+        result("s-det", "a", [5.0, 15.0], false=1, seconds=0.5, job=1),
+        result("single", "a", [30.0, 8.0], job=3),
+    ]
+    # an answer without a smoothed pose, one without an error, and what the table does not read
+    results[2]["frames"][0]["people"].append({"id": 1, "error_cm": None, "smoothed": None, "joints": [1.0] * 24})
+    results[2]["frames"][1]["people"][0]["smoothed"] = None
+    results[2]["summary"]["mean_error_cm"] = 19.0
+    inputs = [json.loads(json.dumps(table_input(r))) for r in results]  # as stored (JSON) and read back
+    args = (["single", "s-det"], {}, [{"config": "single", "sequence": "b", "error": "x"}], ["a", "b"])
+    assert table_rows(inputs, *args) == table_rows(results, *args)
+    assert "joints" not in json.dumps(inputs) and len(inputs[0]["frames"]) == 2  # the frame without people left out
