@@ -24,6 +24,7 @@ from services.persistence.db import dispose_engines, transaction
 from services.persistence.schema import upgrade_database
 from services.persistence.storage import store_sequence
 from services.pipeline.config import PipelineConfig, job_config
+from services.pipeline.result import result_content as comparable  # noqa: F401 (the job tests compare results with it)
 from services.pipeline.run import run_direct
 from services.settings import Settings
 from tests.helpers.scenes import write_scene
@@ -36,16 +37,6 @@ FRAMES = 12
 def cheap_config(chunk_size: int = 2) -> PipelineConfig:
     """A cheap configuration: short warm-up, so that many small chunks stay fast."""
     return job_config("single", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}, chunk_size=chunk_size)
-
-
-def comparable(doc: dict[str, Any]) -> dict[str, Any]:
-    """A result without what legitimately differs between runs (timings, ids of the job and sequence)."""
-    summary = {k: v for k, v in doc["summary"].items() if k != "seconds_per_triplet"}
-    frames = [
-        {"index": f["index"], "people": [{k: v for k, v in p.items()} for p in f["people"]]} for f in doc["frames"]
-    ]
-    config = {k: v for k, v in doc["config"].items()}
-    return {"summary": summary, "frames": frames, "config": config}
 
 
 class Deployment:
