@@ -103,7 +103,7 @@ def _measure(
     from services.jobs import submit
     from services.jobs.queue import client
     from services.jobs.status import wait_all
-    from services.jobs.timeline import process_use, spans, timeline_document, use_lines
+    from services.jobs.timeline import contention_line, process_use, spans, timeline_document, use_lines
     from services.persistence import repositories as repo
     from services.persistence.db import transaction
     from services.persistence.models import utcnow
@@ -169,6 +169,9 @@ def _measure(
         )
         use_text.append(f"  {n} process(es), seconds from the enqueueing of the submission:")
         use_text += ["  " + line for line in use_lines(uses, wall)]
+        contended = contention_line(uses)
+        if contended:
+            use_text.append("  " + contended)
         if n == workers[0]:
             jobs_times = times
         rows.append(

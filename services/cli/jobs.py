@@ -306,6 +306,7 @@ def _run(args: argparse.Namespace) -> int:
                 # it stopped on our word and work came back (a task retried, a message sent again): a new pool
                 proc, log = start_local_workers(settings, args.workers, config.library)
                 stopping = False
+                marks.mark("pool started again")
             elif not stopping:
                 with transaction(settings.database_url) as s:
                     stopping = repo.last_work_held(s, job_id)
@@ -328,8 +329,6 @@ def _run(args: argparse.Namespace) -> int:
         doc = job_status.job_result(s, job_id)
     write_json(args.out, doc)
     marks.mark("result written")
-    if args.timeline:
-        write_timeline(settings, [job_id], marks, "enqueued", "job done", args.workers or None, args.timeline)
     s = doc["summary"]
 
     def fmt(v: float | None) -> str:
@@ -350,6 +349,8 @@ def _run(args: argparse.Namespace) -> int:
             f"({100 * (s['miss_rate'] or 0):.1f} %), {s['false_answers']} false answers"
         )
     print(f"result written to {args.out}")
+    if args.timeline:
+        write_timeline(settings, [job_id], marks, "enqueued", "job done", args.workers or None, args.timeline)
     if args.debug_dir:
         for path in write_texture_debug(settings, job_id, Path(args.debug_dir)):
             print(f"wrote {path}")
@@ -376,7 +377,7 @@ def write_timeline(
     """Write the jobs' timeline (:mod:`services.jobs.timeline`) to ``out`` and print each process's use of the
     window from mark ``start`` to mark ``end``."""
     from services.io.files import write_json
-    from services.jobs.timeline import process_use, spans, timeline_document, use_lines
+    from services.jobs.timeline import contention_line, process_use, spans, timeline_document, use_lines
     from services.persistence.db import transaction
 
     with transaction(settings.database_url) as s:
@@ -400,6 +401,9 @@ def write_timeline(
     )
     for line in use_lines(uses, b - a):
         print(line)
+    contended = contention_line(uses)
+    if contended:
+        print(contended)
 
 
 def write_texture_debug(settings: Any, job_id: int, folder: Path) -> list[Path]:

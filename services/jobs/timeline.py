@@ -141,6 +141,23 @@ def use_lines(uses: Sequence[ProcessUse], wall: float, largest_gaps: int = 3) ->
     return lines
 
 
+CONTENDED_CPU_SHARE = 0.8
+"""Below this CPU share while busy, a measurement says that other work on the machine held the cores."""
+
+
+def contention_line(uses: Sequence[ProcessUse]) -> str | None:
+    """A line saying that the processes got less than :data:`CONTENDED_CPU_SHARE` of a core while busy (other
+    work held the cores, so wall times and efficiencies say little about the pool), or None."""
+    busy = sum(u.busy_s for u in uses)
+    share = sum(u.cpu_s for u in uses) / busy if busy > 0 else 1.0
+    if share >= CONTENDED_CPU_SHARE:
+        return None
+    return (
+        f"  (while busy the processes got {100 * share:.0f} % of a core each: other work held the cores, so this "
+        "measurement's wall time says little about the pool)"
+    )
+
+
 def timeline_document(runs: Sequence[Span], uses: Sequence[ProcessUse], marks: Mapping[str, float]) -> dict[str, Any]:
     """JSON-ready: ``marks`` (named moments, seconds from the origin), ``spans`` and per-process ``use``."""
     return {

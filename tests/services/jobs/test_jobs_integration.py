@@ -204,10 +204,19 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
         "10",
         "--timeout",
         "300",
+        "--timeline",
+        str(tmp_path / "timeline.json"),
     ]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stderr[-3000:]
-    assert "result written to" in done.stdout
+    assert "result written to" in done.stdout and "CPU of the command and its pool" in done.stdout
+    # the timeline: both chunks and the trajectory stage's runs on the pool's processes, between the marks
+    timeline = json.loads((tmp_path / "timeline.json").read_text())
+    marks, spans = timeline["marks"], timeline["spans"]
+    assert sorted(s["chunk"] for s in spans if s["kind"] == "detect") == [0, 1]
+    assert sum(s["frames"] for s in spans if s["kind"] == "trajectory") == FRAMES
+    assert all(marks["enqueued"] <= s["start"] <= s["end"] <= marks["job done"] for s in spans)
+    assert marks["job done"] <= marks["pool stopped"] <= marks["result written"] and len(timeline["use"]) == 2
     doc = json.loads(out.read_text())
     assert doc["config"]["preprocess"]["chunk_frames"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
     assert (tmp_path / "home" / "posetrellis.db").exists() and (tmp_path / "home" / "broker.db").exists()

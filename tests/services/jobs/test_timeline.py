@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from services.jobs.timeline import Span, process_use, timeline_document, use_lines
+from services.jobs.timeline import Span, contention_line, process_use, timeline_document, use_lines
 
 
 def span(worker: str, start: float, end: float, cpu: float | None = None, kind: str = "detect") -> Span:
@@ -48,3 +48,10 @@ def test_lines_and_document():
     doc = timeline_document(runs, uses, {"enqueued": 0.0, "done": 10.0})
     assert doc["marks"] == {"enqueued": 0.0, "done": 10.0}
     assert [s["start"] for s in doc["spans"]] == [0.0, 7.0] and doc["use"][0]["gaps"] == [[5.0, 7.0]]
+
+
+def test_a_contended_measurement_says_so():
+    free = process_use([span("a", 0.0, 4.0, cpu=3.8), span("b", 0.0, 4.0, cpu=3.6)], 0.0, 4.0)
+    shared = process_use([span("a", 0.0, 4.0, cpu=1.8), span("b", 0.0, 4.0, cpu=2.0)], 0.0, 4.0)
+    assert contention_line(free) is None and contention_line(process_use([], 0.0, 1.0)) is None
+    assert "got 48 % of a core each" in (contention_line(shared) or "")
