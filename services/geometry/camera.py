@@ -240,9 +240,19 @@ class Camera:
             ``(u, v)`` pixels. Points behind the camera are projected all the same (as
             ``cv2.projectPoints`` does); use :meth:`depth` to tell them apart.
         """
+        return self.project_with_depth(points)[0]
+
+    def project_with_depth(self, points: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        """:meth:`project` and :meth:`depth` of the same points, with one transform to the camera frame.
+
+        Returns
+        -------
+        uv : (N, 2) float array, pixels
+        depth : (N,) float array, metres
+        """
         Xc = self.to_camera(points)
         xy = Xc[:, :2] / Xc[:, 2:3]
-        return self.normalized_to_pixels(distort_normalized(xy, self.dist))
+        return self.normalized_to_pixels(distort_normalized(xy, self.dist)), Xc[:, 2].copy()
 
     def normalized_to_pixels(self, xy_d: FloatArray) -> FloatArray:
         """Distorted normalised coordinates ``(N, 2)`` to pixels ``(N, 2)`` through ``K``."""

@@ -77,10 +77,8 @@ class VoxelGrid:
 
 
 def _seen(camera: Camera, points: FloatArray) -> NDArray[np.bool_]:
-    depth = camera.depth(points)
-    ok = depth > _MIN_DEPTH
-    uv = camera.project(points)
-    out: NDArray[np.bool_] = ok & camera.in_image(uv)
+    uv, depth = camera.project_with_depth(points)
+    out: NDArray[np.bool_] = (depth > _MIN_DEPTH) & camera.in_image(uv)
     return out
 
 
@@ -268,8 +266,8 @@ def voxel_lookup(grid: VoxelGrid, rig: Rig, scale: float, block: int = 4) -> Vox
     seen = np.zeros(grid.size, dtype=np.uint16)
     for c, cam in enumerate(rig.cameras):
         h, w = shapes[c]
-        uv = cam.project(centers)
-        depth = cam.depth(centers)
+        # the lookup is part of every worker's warm-up before it can take a task: one transform per camera
+        uv, depth = cam.project_with_depth(centers)
         sx, sy = w / cam.width, h / cam.height
         col = np.floor((uv[:, 0] + 0.5) * sx)
         row = np.floor((uv[:, 1] + 0.5) * sy)

@@ -41,6 +41,15 @@ def test_projection_agrees_with_opencv(dist, rng):
     np.testing.assert_allclose(cam.project(X), ref.reshape(-1, 2), atol=1e-6, rtol=0)
 
 
+def test_projection_with_depth_is_project_and_depth(rng):
+    cam = make_camera(DISTS["k3"])
+    X = np.concatenate([scene_points(rng), [[6.0, -4.0, 4.0]]])  # the last one behind the camera
+    uv, depth = cam.project_with_depth(X)
+    np.testing.assert_array_equal(uv, cam.project(X))
+    np.testing.assert_array_equal(depth, cam.depth(X))
+    assert depth[-1] < 0 < depth[:-1].min()
+
+
 @pytest.mark.parametrize("dist", [DISTS["k3"], DISTS["rational"], DISTS["thin_prism"]], ids=["k3", "rational", "prism"])
 def test_undistortion_agrees_with_opencv_and_round_trips(dist):
     cam = make_camera(dist)
