@@ -372,7 +372,7 @@ def _fit_thresholds(args: argparse.Namespace) -> int:
 
     from services.hypotheses import load_library
     from services.hypotheses.training import pose_index
-    from services.io.library import read_arrays, read_header, save_library
+    from services.io.library import read_arrays, read_header, rehashed, save_library
     from services.io.sequence import load_sequence
     from services.pipeline.config import PipelineConfig
     from services.pipeline.thresholds import (
@@ -433,9 +433,11 @@ def _fit_thresholds(args: argparse.Namespace) -> int:
         "seconds": round(time.perf_counter() - start, 1),
     }
     header = read_header(args.library)
-    save_library(args.out, refitted_header(header, stats, provenance), read_arrays(args.library, header))
+    arrays = read_arrays(args.library, header)
+    new_header = rehashed(refitted_header(header, stats, provenance), arrays)
+    save_library(args.out, new_header, arrays)
     print(
-        f"trained on {len(fit)} views of {len(fit_names)} sequences, {len(held)} views of {len(held_names)} held "
+        f"library {new_header['content_hash'][:16]} (was {header['content_hash'][:16]}): trained on {len(fit)} views of {len(fit_names)} sequences, {len(held)} views of {len(held_names)} held "
         f"out ({out.matched_person_frames} of {out.true_person_frames} true person-frames detected) in "
         f"{provenance['seconds']} s -> {args.out}"
     )

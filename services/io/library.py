@@ -26,9 +26,12 @@ file per array, so that every array can be memory-mapped with ``np.load(path, mm
 A pose id ``p`` is heading state ``p // n_configs`` and body configuration ``p % n_configs``
 (:class:`services.hypotheses.grid.PoseGrid`). Leaves (level 3) are the exemplars in order.
 
-``content_hash`` is the SHA-256 of the parameters and every array (name, dtype, shape, bytes); it
-identifies the library (its first 16 hex digits are the library id) and does not cover the
-header's other sections (thresholds and training statistics, ``build`` timings and machine). A
+``content_hash`` is the SHA-256 of the parameters, every array (name, dtype, shape, bytes) and,
+from format version 2 on, each elevation set's ``thresholds_px`` rounded to 1e-4 px (the thresholds decide which
+matches a library returns, so a library whose thresholds `posetrellis fit thresholds` retrained is
+another library with another id). It identifies the library (its first 16 hex digits are the
+library id) and does not cover the header's other sections (training statistics, ``build``
+timings and machine). Version 1 libraries (hash without thresholds) are still read and verified. A
 library is written to a temporary folder and renamed, so a reader never sees a half-written one.
 
 This module reads and writes documents and arrays only; :func:`services.hypotheses.load_library`
@@ -52,7 +55,9 @@ from numpy.typing import NDArray
 from services.io.files import FormatError, read_json, write_json
 
 FORMAT = "posetrellis-exemplar-library"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)
+"""Format versions this program reads: 1 differs from 2 only in that its hash covers no thresholds."""
 
 SET_ARRAYS = (
     "tpl_ptr",
@@ -72,15 +77,37 @@ SET_ARRAYS = (
 Arrays = dict[str, NDArray[Any]]
 
 
-def content_hash(params: dict[str, Any], arrays: Arrays) -> str:
-    """SHA-256 over the parameters (canonical JSON) and every array (name, dtype, shape, C-order bytes)."""
+def content_hash(params: dict[str, Any], arrays: Arrays, thresholds: list[list[float]] | None = None) -> str:
+    """SHA-256 over the parameters (canonical JSON), every array (name, dtype, shape, C-order bytes) and
+    the thresholds (pixels, one list per elevation set; ``None`` for the version 1 hash, which has none)."""
     h = hashlib.sha256()
     h.update(json.dumps(params, sort_keys=True, separators=(",", ":")).encode())
     for name in sorted(arrays):
         a = np.ascontiguousarray(arrays[name])
         h.update(f"\n{name}:{a.dtype.str}:{list(a.shape)}\n".encode())
         h.update(a.reshape(-1).view(np.uint8).data)
+    if thresholds is not None:
+        # rounded to 1e-4 px: thresholds are statistics that differ by about 1e-9 between local and
+        # distributed builds of the same parameters, which must keep one hash
+        h.update(b"\nthresholds:" + ";".join(",".join(f"{float(t):.4f}" for t in ts) for ts in thresholds).encode())
     return h.hexdigest()
+
+
+def header_hash(header: dict[str, Any], arrays: Arrays) -> str:
+    """The content hash that ``header`` should carry for these arrays, by its format version."""
+    if header.get("format_version") == 1:
+        return content_hash(header["params"], arrays)
+    return content_hash(header["params"], arrays, [s["thresholds_px"] for s in header["elevation_sets"]])
+
+
+def rehashed(header: dict[str, Any], arrays: Arrays) -> dict[str, Any]:
+    """``header`` at the current format version with the content hash of its arrays and thresholds.
+
+    For a header whose thresholds changed (``posetrellis fit thresholds``): the result is another library.
+    """
+    out = dict(header, format_version=FORMAT_VERSION)
+    out["content_hash"] = header_hash(out, arrays)
+    return out
 
 
 def pack_arrays(grid_configs: NDArray[np.uint8], state_values: NDArray[np.float64], sets: list[Arrays]) -> Arrays:
@@ -108,7 +135,7 @@ def make_header(
         "format": FORMAT,
         "format_version": FORMAT_VERSION,
         "params": params,
-        "content_hash": content_hash(params, arrays),
+        "content_hash": content_hash(params, arrays, [s["thresholds_px"] for s in elevation_sets]),
         "counts": counts,
         "elevation_sets": elevation_sets,
         "arrays": {k: {"dtype": np.ascontiguousarray(a).dtype.str, "shape": list(a.shape)} for k, a in arrays.items()},
@@ -160,9 +187,10 @@ def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
     header = read_json(p / "header.json")
     if not isinstance(header, dict) or header.get("format") != FORMAT:
         raise FormatError(f"{p}: not a posetrellis exemplar library (header.json has no format {FORMAT!r})")
-    if header.get("format_version") != FORMAT_VERSION:
+    if header.get("format_version") not in READ_VERSIONS:
         raise FormatError(
-            f"{p}: library format version {header.get('format_version')!r}, this program reads {FORMAT_VERSION}; "
+            f"{p}: library format version {header.get('format_version')!r}, this program reads "
+            f"{', '.join(map(str, READ_VERSIONS))}; "
             "rebuild it with `posetrellis library build`"
         )
     return header
@@ -199,7 +227,7 @@ def read_arrays(
             raise FormatError(f"{p}: {f.name} has {a.dtype.str} {list(a.shape)}, header says {meta}")
         arrays[name] = a
     if verify:
-        got = content_hash(header["params"], arrays)
+        got = header_hash(header, arrays)
         if got != header["content_hash"]:
             raise FormatError(f"{p}: content hash {got[:16]} does not match the header's {header['content_hash'][:16]}")
     return arrays

@@ -220,7 +220,8 @@ def fit_scene_thresholds(
 def refitted_header(
     header: dict[str, Any], stats: Sequence[dict[str, Any]], provenance: dict[str, Any]
 ) -> dict[str, Any]:
-    """A library header with the scene-trained thresholds (the content hash, which covers no thresholds, unchanged).
+    """A library header with the scene-trained thresholds (its content hash still the old library's:
+    :func:`services.io.library.rehashed` gives the new one).
 
     Each elevation set keeps its render-trained statistics under ``training_renders`` and
     ``validation_renders``; ``thresholds`` records how the new ones were made.

@@ -71,6 +71,29 @@ def test_tampered_or_foreign_libraries_are_refused(built, tmp_path):
         load_library(tmp_path / "missing.ptlib")
 
 
+def test_the_hash_covers_the_thresholds_from_version_2_and_version_1_still_verifies(built, tmp_path):
+    import shutil
+
+    from services.io.library import content_hash, read_arrays, rehashed
+
+    copy = tmp_path / "thr.ptlib"
+    shutil.copytree(built, copy)
+    header = json.loads((copy / "header.json").read_text())
+    header["elevation_sets"][0]["thresholds_px"][0] += 1.0
+    (copy / "header.json").write_text(json.dumps(header))
+    with pytest.raises(FormatError, match="content hash"):
+        load_library(copy, verify=True)
+    arrays = read_arrays(copy, header)
+    new = rehashed(header, arrays)
+    assert new["content_hash"] != read_header(built)["content_hash"]
+    (copy / "header.json").write_text(json.dumps(new))
+    assert load_library(copy, verify=True).sets[0].thresholds[0] == header["elevation_sets"][0]["thresholds_px"][0]
+    # a version 1 library (built before the thresholds were hashed) reads and verifies as before
+    v1 = dict(new, format_version=1, content_hash=content_hash(new["params"], arrays))
+    (copy / "header.json").write_text(json.dumps(v1))
+    assert load_library(copy, verify=True).content_hash == content_hash(new["params"], arrays)
+
+
 def test_the_package_imports_no_service_layer():
     import subprocess
     import sys

@@ -114,8 +114,10 @@ def test_cli_writes_a_retrained_copy(
     assert rc == 0
     printed = capsys.readouterr().out
     assert "held out" in printed and "->" in printed
-    old, new = load_library(tiny_library_path), load_library(out)
-    assert new.content_hash == old.content_hash
+    old, new = load_library(tiny_library_path), load_library(out, verify=True)
+    # other thresholds make another library: a job pinned to the old one's hash refuses the new one
+    assert new.content_hash != old.content_hash and new.params == old.params
+    assert f"library {new.id}" in printed
     header = json.loads((out / "header.json").read_text())
     assert header["thresholds"]["fit_sequences"] == ["seq_0"]
     assert header["thresholds"]["held_out_sequences"] == ["seq_1"]
