@@ -437,7 +437,8 @@ def _fit_thresholds(args: argparse.Namespace) -> int:
     new_header = rehashed(refitted_header(header, stats, provenance), arrays)
     save_library(args.out, new_header, arrays)
     print(
-        f"library {new_header['content_hash'][:16]} (was {header['content_hash'][:16]}): trained on {len(fit)} views of {len(fit_names)} sequences, {len(held)} views of {len(held_names)} held "
+        f"library {new_header['content_hash'][:16]} (was {header['content_hash'][:16]}): "
+        f"trained on {len(fit)} views of {len(fit_names)} sequences, {len(held)} views of {len(held_names)} held "
         f"out ({out.matched_person_frames} of {out.true_person_frames} true person-frames detected) in "
         f"{provenance['seconds']} s -> {args.out}"
     )
