@@ -10,6 +10,7 @@ import json
 import shlex
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -184,6 +185,23 @@ def check_training(folder: Path, allow_unlabelled: bool) -> None:
         )
 
 
+def _over_frames(
+    folders: list[Path], args: argparse.Namespace, desc: str
+) -> Iterator[tuple[Path, Callable[[int], Any]]]:
+    """Each folder with the update of one progress bar over the frames of all (``--frames`` of each at most)."""
+    from tqdm import tqdm
+
+    from services.io.sequence import load_sequence
+
+    total = 0
+    for f in folders:
+        n = load_sequence(f).n_frames
+        total += min(n, args.frames) if args.frames else n
+    with tqdm(total=total, desc=desc, unit="frame", file=sys.stderr, disable=True if args.no_progress else None) as bar:
+        for f in folders:
+            yield f, bar.update
+
+
 def _command(args: argparse.Namespace) -> str:
     """The command line that reproduces this fit."""
     parts = ["posetrellis", "fit", "likelihoods"]
@@ -204,11 +222,9 @@ def _command(args: argparse.Namespace) -> str:
 
 
 def _fit_likelihoods(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
 
     from services.hypotheses import load_library
     from services.io.likelihoods import write_likelihoods
-    from services.io.sequence import load_sequence
     from services.pipeline.config import PipelineConfig
     from services.pipeline.fitting import Collected, collect
     from services.verify import GROUPS, Gamma, Likelihoods, VerifyConfig
@@ -227,17 +243,10 @@ def _fit_likelihoods(args: argparse.Namespace) -> int:
     flat = Gamma(1.0, 1.0)
     unfitted = Likelihoods(flat, {g: flat for g in GROUPS}, provenance={"about": "unfitted"})
     config = PipelineConfig(verify=verify, likelihoods=unfitted)
-    total = 0
-    for f in folders:
-        n = load_sequence(f).n_frames
-        total += min(n, args.frames) if args.frames else n
     out = Collected()
     start = time.perf_counter()
-    with tqdm(
-        total=total, desc="fit likelihoods", unit="frame", file=sys.stderr, disable=True if args.no_progress else None
-    ) as bar:
-        for f in folders:
-            collect(f, config, library, out, args.frames, args.stride, args.texture_lag, progress=bar.update)
+    for f, progress in _over_frames(folders, args, "fit likelihoods"):
+        collect(f, config, library, out, args.frames, args.stride, args.texture_lag, progress=progress)
     provenance: dict[str, Any] = {
         "command": _command(args),
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
@@ -368,12 +377,10 @@ def _validation_line(name: str, v: dict[str, Any]) -> str:
 
 
 def _fit_thresholds(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
 
     from services.hypotheses import load_library
     from services.hypotheses.training import pose_index
     from services.io.library import read_arrays, read_header, rehashed, save_library
-    from services.io.sequence import load_sequence
     from services.pipeline.config import PipelineConfig
     from services.pipeline.thresholds import (
         SceneSamples,
@@ -398,17 +405,10 @@ def _fit_thresholds(args: argparse.Namespace) -> int:
         raise CliError(str(exc)) from None
     config = PipelineConfig()
     index = pose_index(library.grid)
-    total = 0
-    for f in folders:
-        n = load_sequence(f).n_frames
-        total += min(n, args.frames) if args.frames else n
     out = SceneSamples()
     start = time.perf_counter()
-    with tqdm(
-        total=total, desc="fit thresholds", unit="frame", file=sys.stderr, disable=True if args.no_progress else None
-    ) as bar:
-        for f in folders:
-            collect_scene_samples(f, library, config, index, out, args.frames, args.stride, progress=bar.update)
+    for f, progress in _over_frames(folders, args, "fit thresholds"):
+        collect_scene_samples(f, library, config, index, out, args.frames, args.stride, progress=progress)
     fit_names, held_names = split_sequences(list(out.samples), args.hold_out_every)
     fit = [s for n in fit_names for s in out.samples[n]]
     held = [s for n in held_names for s in out.samples[n]]
