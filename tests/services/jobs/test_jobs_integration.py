@@ -216,23 +216,21 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     assert comparable(doc) == comparable(reference)
 
 
-def test_run_refuses_a_configuration_without_what_it_needs(tmp_path, scene):
+@pytest.mark.parametrize(
+    ("config", "says"),
+    [("st-det-pred", "needs an exemplar library"), ("papf", "has no groundtruth_angles.json")],
+)
+def test_run_refuses_a_configuration_without_what_it_needs(tmp_path, scene, config, says):
     env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
-    cmd = [
-        sys.executable,
-        "-m",
-        "services.cli",
-        "run",
-        str(scene),
-        "--config",
-        "st-det-pred",
-        "--out",
-        str(tmp_path / "r.json"),
-    ]
+    for key in ("POSETRELLIS_DATABASE_URL", "POSETRELLIS_BROKER_URL"):
+        env.pop(key, None)
+    out = tmp_path / "r.json"
+    cmd = [sys.executable, "-m", "services.cli", "run", str(scene), "--config", config, "--out", str(out)]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
-    assert done.stderr.strip().count("\n") == 0 and "needs an exemplar library" in done.stderr
-    assert not (tmp_path / "r.json").exists()
+    line = done.stderr.strip()
+    assert line.count("\n") == 0 and says in line and config in line, line
+    assert not out.exists()
 
 
 def _kill_between_checkpoints(redis_pg, job_id: int, trajectory: subprocess.Popen[bytes]) -> bool:
@@ -308,25 +306,3 @@ def test_a_papf_job_killed_mid_sequence_gives_the_direct_result(redis_pg, tmp_pa
     people = [p for f in doc["frames"] for p in f["people"]]
     assert people and all(p["joints"] is not None for p in people if p["error_cm"] is not None)
     assert doc["summary"]["answered"] > 0
-
-
-def test_run_refuses_papf_on_a_sequence_without_true_angles(tmp_path, scene):
-    env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
-    for key in ("POSETRELLIS_DATABASE_URL", "POSETRELLIS_BROKER_URL"):
-        env.pop(key, None)
-    cmd = [
-        sys.executable,
-        "-m",
-        "services.cli",
-        "run",
-        str(scene),
-        "--config",
-        "papf",
-        "--out",
-        str(tmp_path / "r.json"),
-    ]
-    done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
-    assert done.returncode == 2
-    line = done.stderr.strip()
-    assert line.count("\n") == 0 and "has no groundtruth_angles.json" in line and "papf" in line, line
-    assert not (tmp_path / "r.json").exists()
