@@ -82,6 +82,10 @@ class PapfConfig:
         Factor on the standard deviations of the motion model's Gaussians used as diffusion noise.
     max_gap_frames : int
         Frames a track (its particles) survives without its person being found.
+    takeover_m : float
+        Metres: a new track of a person already started takes over the filter of a live track not
+        found in its frame whose last root lies this close (pre-processing split one person into two
+        tracks), before it looks for a dormant one.
     """
 
     _config_prefix: ClassVar[str] = "papf"
@@ -91,6 +95,7 @@ class PapfConfig:
     survival_rate: float = 0.5
     diffusion_scale: float = 1.0
     max_gap_frames: int = 20
+    takeover_m: float = 1.0
 
     def __post_init__(self) -> None:
         check_fields(self)
@@ -99,6 +104,7 @@ class PapfConfig:
         need(self, 0.0 < self.survival_rate < 1.0, "survival_rate", "between 0 and 1 (exclusive)")
         need(self, self.diffusion_scale > 0, "diffusion_scale", "positive")
         need(self, self.max_gap_frames >= 0, "max_gap_frames", "a non-negative integer")
+        need(self, self.takeover_m >= 0, "takeover_m", "non-negative (metres)")
 
     @property
     def layers(self) -> int:

@@ -6,7 +6,10 @@ paper initialised it at each sequence's first frame: a track without particles w
 matched (:func:`match_people`, the project's matching rule) to a true person whose filter was never
 started gets all its particles at that person's true pose and root (``groundtruth_angles.json``); for
 the people of the first frame that is the first frame, a person who enters later is started at their
-own first frame (counted in :attr:`PapfState.late_inits`). The ground truth is never used again: when
+own first frame (counted in :attr:`PapfState.late_inits`). The ground truth is never used again. When
+pre-processing splits one person into a new track while their old one is still live (the detection's
+root jumped further than ``track.max_step_m``), the new track takes over the old track's filter if that
+track was not found in the frame and its last root lies within ``papf.takeover_m``; when
 pre-processing loses a person for longer than ``papf.max_gap_frames`` their track ends, its filter
 goes dormant, and a later track of an already started person takes over the nearest dormant filter
 (by the last detection's root; counted in :attr:`PapfState.handovers`), continuing from its particles
@@ -157,10 +160,22 @@ def papf_step(
         since = 1 if old is None or old.particles is None else index - old.updated
         if particles is None:
             who = _true_person(person.position, true_poses)
+            unseen = {
+                i: t
+                for i, t in live.items()
+                if t.particles is not None
+                and i not in ids
+                and float(np.linalg.norm(t.root - roots[k])) <= pc.takeover_m
+            }
             if who is not None and who not in started:
                 particles = initial_particles(*true_poses[who], pc.particles)
                 started.append(who)
                 late += int(index != first)
+            elif unseen:
+                near = min(unseen, key=lambda i: (float(np.linalg.norm(unseen[i].root - roots[k])), i))
+                particles, since = unseen[near].particles, index - unseen[near].updated
+                del live[near]
+                handovers += 1
             elif dormant:
                 near = min(dormant, key=lambda i: (float(np.linalg.norm(dormant[i].root - roots[k])), i))
                 particles, since = dormant[near].particles, index - dormant[near].updated

@@ -154,3 +154,26 @@ def test_a_person_lost_for_long_continues_from_their_dormant_filter_not_from_the
     assert [t.id for t in s.tracks if t.particles is not None] == [1]
     back = decode_papf_state(encode_papf_state(s))
     assert (back.handovers, back.started, back.late_inits) == (1, (0,), 0)
+
+
+def test_a_person_split_into_a_new_track_keeps_their_live_filter(stage1, config):
+    """Pre-processing's tracks jump (here: every step is longer than ``track.max_step_m``) while the old
+    track is still live: the new track takes over the old one's particles instead of answering nothing."""
+    observations, rig, gt, true = stage1
+    cfg = replace(config, track=replace(config.track, max_step_m=1e-6))
+    stage = PapfStage(cfg, rig, true.people, gt.people)
+    steps = [stage.step(o) for o in observations]
+    ids = [a.person_id for st in steps for a in st.frame.answers]
+    new_tracks = len(set(ids)) - 1
+    assert len(ids) == FRAMES and new_tracks >= 2, ids  # the voxel root stays put in some frames
+    s = stage.state
+    assert s.handovers == new_tracks and s.uninitialised == 0 and s.started == (0,)
+    errors = [a.online.error_cm for st in steps for a in st.frame.answers]
+    assert all(e is not None for e in errors) and max(errors) < 2 * STATED_ERROR_CM, errors
+    assert [t.id for t in s.tracks if t.particles is not None] == [ids[-1]]
+    # beyond takeover_m the filter stays with its track and the new track has none
+    far = replace(cfg, papf=replace(cfg.papf, takeover_m=0.0))
+    stage = PapfStage(far, rig, true.people, gt.people)
+    for o in observations:
+        stage.step(o)
+    assert stage.state.handovers == 0 and stage.state.uninitialised == FRAMES - ids.count(ids[0])
