@@ -45,3 +45,18 @@ def tiny_library_path(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("lib") / "tiny.ptlib"
     build_library(preset("tiny"), path, workers=1, progress=False)
     return path
+
+
+_FAILED: list[str] = []
+
+
+def pytest_runtest_logreport(report: pytest.TestReport) -> None:
+    if report.failed:
+        _FAILED.append(f"{report.nodeid} ({report.when})" if report.when != "call" else report.nodeid)
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    # CI shows only the end of the output, and on CI pytest prints assertion diffs in full (a JPEG's
+    # bytes, once): the names of the failed tests come last, one line each
+    if _FAILED:
+        print(f"\nfailed ({len(_FAILED)}):", *_FAILED, sep="\n  ", flush=True)

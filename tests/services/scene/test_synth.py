@@ -61,15 +61,27 @@ def test_the_same_seed_gives_the_same_sequence(smoke, tmp_path):
         assert (again / name).read_bytes() == (smoke / name).read_bytes(), name
     for cam in ("cam0", "cam1", "cam2"):
         for i in (0, 9):
-            assert (again / "frames" / cam / f"{i:06d}.jpg").read_bytes() == (
-                smoke / "frames" / cam / f"{i:06d}.jpg"
-            ).read_bytes()
-            assert (again / "masks" / cam / f"{i:06d}.png").read_bytes() == (
-                smoke / "masks" / cam / f"{i:06d}.png"
-            ).read_bytes()
+            for name in (f"frames/{cam}/{i:06d}.jpg", f"masks/{cam}/{i:06d}.png"):
+                diff = _difference(again / name, smoke / name)
+                assert not diff, f"{name}: {diff}"
     other = tmp_path / "other"
     write_sequences(SynthOptions(preset="smoke", seed=4, seconds=0.5), other)
     assert (other / "smoke_000" / "groundtruth.json").read_bytes() != (smoke / "groundtruth.json").read_bytes()
+
+
+def _difference(a, b) -> str:
+    """ "" when the files are byte-identical, else how they differ: sizes and, decoded, how many pixels
+    by how much (never the bytes: on CI pytest prints a failed comparison of two files in full)."""
+    da, db = a.read_bytes(), b.read_bytes()
+    if da == db:
+        return ""
+    import cv2
+
+    x, y = (cv2.imread(str(p), cv2.IMREAD_UNCHANGED) for p in (a, b))
+    if x is None or y is None or x.shape != y.shape:
+        return f"{len(da)} vs {len(db)} bytes, images {getattr(x, 'shape', None)} vs {getattr(y, 'shape', None)}"
+    d = np.abs(x.astype(int) - y.astype(int))
+    return f"{len(da)} vs {len(db)} bytes; {int((d > 0).sum())} pixel values differ, by at most {int(d.max())}"
 
 
 def test_a_failure_leaves_nothing_half_written(tmp_path, monkeypatch):
