@@ -206,6 +206,37 @@ class ResultDocument(_Out):
     frames: list[ResultFrame]
 
 
+class PersonFrames(_Out):
+    """One person's (track's) answers, one entry per answered frame in each list."""
+
+    id: int
+    frames: list[int] = Field(description="frame indices of this person's answers, increasing")
+    error_cm: list[float | None] = Field(description="the on-line answer's Eq. 8 error, cm (0.01); null without one")
+    smoothed_error_cm: list[float | None] = Field(
+        description="the smoothed answer's error, cm (0.01); null without one (single, papf, or not yet smoothed)"
+    )
+    root: list[list[float]] = Field(description="the on-line answer's root [x, y, z], metres (1 mm), world frame")
+    joints: list[list[float] | None] = Field(
+        description="the on-line answer's 8 joints (joint_names) as 24 numbers x0, y0, z0, x1, ..., metres (1 mm); "
+        "null without a pose"
+    )
+
+
+class JobFrames(_Out):
+    """A job's answers per frame, compact (what the dashboard plots): the answers stored so far, so a
+    running job's grow as its trajectory stage goes on."""
+
+    job_id: int
+    status: JobStatus
+    fps: float
+    frames: list[int] = Field(description="the sequence's frame indices")
+    joint_names: list[str]
+    evaluated: list[int] = Field(description="frames evaluated against ground truth (empty without it)")
+    missed: list[int] = Field(description="true people missed in each evaluated frame")
+    false_answers: list[int] = Field(description="answers matched to no true person in each evaluated frame")
+    people: list[PersonFrames]
+
+
 # -- benchmarks -----------------------------------------------------------------------------------------
 class BenchmarkCreate(_In):
     name: str = Field(default="benchmark", min_length=1, max_length=200)
@@ -254,3 +285,18 @@ class BenchmarkOut(_Out):
     )
     jobs: list[JobOut]
     created_at: datetime
+
+
+class BenchmarkBrief(_Out):
+    id: int
+    name: str
+    configs: list[str]
+    done: int = Field(description="jobs succeeded")
+    failed: int
+    total: int
+    created_at: datetime
+
+
+class BenchmarkPage(_Out):
+    items: list[BenchmarkBrief]
+    next_cursor: str | None

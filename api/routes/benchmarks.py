@@ -1,4 +1,4 @@
-"""``/v1/benchmarks``: many sequences times many configurations as one submission, and its table."""
+"""``/v1/benchmarks``: many sequences times many configurations as one submission, its table, and the list."""
 
 from __future__ import annotations
 
@@ -6,8 +6,8 @@ from fastapi import APIRouter, status
 from sqlalchemy.orm import Session
 
 from api.deps import CurrentUser, QueueDep, SessionDep, SettingsDep, owned
-from api.models import BenchmarkCreate, BenchmarkOut, BenchmarkRow, Error, TableRow
-from api.paging import PathId
+from api.models import BenchmarkBrief, BenchmarkCreate, BenchmarkOut, BenchmarkPage, BenchmarkRow, Error, TableRow
+from api.paging import Cursor, Limit, PathId, next_cursor
 from api.routes.jobs import create, job_config, job_out, library_names
 from api.routes.sequences import owned_sequence
 from services.bench.table import table_rows
@@ -32,7 +32,9 @@ def benchmark_out(session: Session, sub: Submission) -> BenchmarkOut:
         seq = session.get(SequenceRecord, j.sequence_id)
         seq_names[j.sequence_id] = seq.name if seq is not None else str(j.sequence_id)
         if j.status == "done":
-            results.append(job_result(session, j.id))
+            # rows go by the job's configuration name: a track-only job's result says "single"
+            doc = job_result(session, j.id)
+            results.append({**doc, "config": {**doc["config"], "name": j.config_name}})
         elif j.status == "failed":
             failed.append({"config": j.config_name, "sequence": seq_names[j.sequence_id], "error": j.error or "failed"})
     order = list(dict.fromkeys(seq_names[k] for k in sorted(seq_names)))
@@ -79,3 +81,22 @@ def create_benchmark(
 def get_benchmark(benchmark_id: PathId, session: SessionDep, user: CurrentUser) -> BenchmarkOut:
     """The benchmark's rows (one per sequence and configuration, with each job's summary) and its jobs."""
     return benchmark_out(session, owned_benchmark(session, benchmark_id, user))
+
+
+@router.get("", response_model=BenchmarkPage)
+def list_benchmarks(session: SessionDep, user: CurrentUser, limit: Limit = 50, cursor: Cursor = None) -> BenchmarkPage:
+    """Your benchmarks, newest first, with how many of their jobs succeeded and failed."""
+    rows = repo.list_submissions(session, limit=limit + 1, user_id=user.id, before=cursor)
+    items = [
+        BenchmarkBrief(
+            id=sub.id,
+            name=sub.name,
+            configs=list(sub.configs),
+            done=counts.get("done", 0),
+            failed=counts.get("failed", 0),
+            total=sum(counts.values()),
+            created_at=sub.created_at,
+        )
+        for sub, counts in rows[:limit]
+    ]
+    return BenchmarkPage(items=items, next_cursor=next_cursor([sub for sub, _ in rows], limit))

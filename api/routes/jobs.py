@@ -1,8 +1,10 @@
-"""``/v1/jobs``: create (202), list, status, result (JSON, TRC, BVH), cancel; each user sees only their own."""
+"""``/v1/jobs``: create (202), list, status, result (JSON, TRC, BVH), per-frame answers and overlay images (the
+dashboard's), cancel; each user sees only their own."""
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from functools import cache
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, status
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
@@ -11,12 +13,15 @@ from sqlalchemy.orm import Session
 
 from api.deps import CensusDep, CurrentUser, QueueDep, SessionDep, SettingsDep, WorkerCensus, owned
 from api.models import (
+    MAX_ID,
     TRACK_ONLY,
     Error,
     JobCreate,
+    JobFrames,
     JobOut,
     JobPage,
     JobStatus,
+    PersonFrames,
     Progress,
     ResultDocument,
     StageProgress,
@@ -30,9 +35,12 @@ from services.jobs.configure import resolve_config
 from services.jobs.queue import FRAMES_QUEUE, TRAJECTORY_QUEUE
 from services.jobs.status import JobNotDone, job_result
 from services.persistence import repositories as repo
-from services.persistence.models import Job, Library, User
+from services.persistence.models import Job, Library, SequenceRecord, User
 from services.pipeline.config import PipelineConfig
 from services.settings import Settings
+
+if TYPE_CHECKING:
+    from services.render.model import ModelRenderer
 
 router = APIRouter(prefix="/jobs", tags=["jobs"])
 
@@ -233,6 +241,102 @@ def _export(fmt: str, doc: dict[str, Any]) -> str:
         return write_result_trc(doc) if fmt == "trc" else write_result_bvh(doc)
     except ValueError as exc:
         raise HTTPException(422, f"this result cannot be written as {fmt}: {exc}") from None
+
+
+def _rounded(values: Any, digits: int) -> list[float]:
+    return [round(float(x), digits) for x in values]
+
+
+@router.get("/{job_id}/frames", response_model=JobFrames, responses={404: {"model": Error}})
+def get_frames(job_id: PathId, session: SessionDep, user: CurrentUser) -> JobFrames:
+    """The job's answers per frame, compact (errors, roots and joints per person; misses per frame): those
+    stored so far, for any status. What the dashboard plots; the result document has everything."""
+    from services.body.model import JOINT_NAMES
+
+    job = owned_job(session, job_id, user)
+    rec = session.get(SequenceRecord, job.sequence_id)
+    people: dict[int, PersonFrames] = {}
+    for a in repo.answers(session, job_id):
+        p = people.setdefault(
+            a.person_id, PersonFrames(id=a.person_id, frames=[], error_cm=[], smoothed_error_cm=[], root=[], joints=[])
+        )
+        p.frames.append(a.frame_index)
+        p.error_cm.append(None if a.online.error_cm is None else round(a.online.error_cm, 2))
+        sm = None if a.smoothed is None else a.smoothed.error_cm
+        p.smoothed_error_cm.append(None if sm is None else round(sm, 2))
+        p.root.append(_rounded(a.online.root, 3))
+        p.joints.append(None if a.online.joints is None else _rounded(a.online.joints.ravel(), 3))
+    evaluations = repo.evaluations(session, job_id) or []
+    return JobFrames(
+        job_id=job.id,
+        status=STATUS.get(job.status, "failed"),
+        fps=rec.fps if rec is not None else 0.0,
+        frames=[] if rec is None else submit.sequence_indices(session, rec),
+        joint_names=list(JOINT_NAMES),
+        evaluated=[e.frame_index for e in evaluations],
+        missed=[e.missed for e in evaluations],
+        false_answers=[e.false_answers for e in evaluations],
+        people=[people[k] for k in sorted(people)],
+    )
+
+
+@cache
+def _renderer() -> ModelRenderer:
+    from services.render.model import ModelRenderer
+
+    return ModelRenderer()
+
+
+@router.get(
+    "/{job_id}/overlay",
+    response_class=Response,
+    responses={
+        200: {"content": {"image/png": {"schema": {"type": "string", "format": "binary"}}}, "description": "a PNG"},
+        404: {"model": Error},
+        422: {"model": Error, "description": "no such frame or camera in the job's sequence"},
+        503: {"model": Error, "description": "the stored sequence cannot be read"},
+    },
+)
+def get_overlay(
+    job_id: PathId,
+    session: SessionDep,
+    user: CurrentUser,
+    frame: Annotated[int, Query(ge=0, le=MAX_ID, description="the frame index")],
+    camera: Annotated[str | None, Query(min_length=1, max_length=100, description="one camera; default all")] = None,
+    scale: Annotated[float, Query(gt=0, le=1, description="the views' size relative to the images")] = 0.5,
+) -> Response:
+    """The job's on-line answers at one frame drawn on the camera images (each person in its track's colour),
+    one camera or all of them side by side: a PNG. A frame without answers shows the images alone."""
+    import cv2
+
+    from services.io.files import FormatError
+    from services.io.overlay import overlay_frame
+    from services.io.sequence import open_sequence
+
+    job = owned_job(session, job_id, user)
+    rec = session.get(SequenceRecord, job.sequence_id)
+    answers = [
+        (a.person_id, a.online.angles, a.online.root)
+        for a in repo.answers(session, job_id, frame_index=frame)
+        if a.online.angles is not None
+    ]
+    try:
+        with open_sequence(rec.storage_path if rec is not None else "") as seq:
+            cameras = None if camera is None else [camera]
+            image = overlay_frame(
+                seq, frame, answers, _renderer(), cameras=cameras, scale=scale, label=f"frame {frame}"
+            )
+    except FormatError:
+        raise HTTPException(
+            503, f"frame {frame} of job {job_id}'s stored sequence cannot be read; tell the operator"
+        ) from None
+    except ValueError as exc:
+        raise HTTPException(422, str(exc)) from None
+    ok, png = cv2.imencode(".png", image, [int(cv2.IMWRITE_PNG_COMPRESSION), 1])
+    if not ok:
+        raise HTTPException(500, "the overlay image could not be encoded")
+    cache_control = "private, max-age=3600" if job.status == "done" else "no-store"
+    return Response(png.tobytes(), media_type="image/png", headers={"Cache-Control": cache_control})
 
 
 @router.post("/{job_id}/cancel", response_model=JobOut, responses={404: {"model": Error}, 409: {"model": Error}})

@@ -1,4 +1,5 @@
-"""An overlay video of a job's answers on a sequence's views (``posetrellis export --format overlay``)."""
+"""A job's answers drawn on a sequence's views: one frame (the dashboard's overlay image) or an MP4 of them all
+(``posetrellis export --format overlay``)."""
 
 from __future__ import annotations
 
@@ -6,16 +7,61 @@ import contextlib
 import os
 import tempfile
 from collections.abc import Mapping
+from collections.abc import Sequence as Seq
 from pathlib import Path
 from typing import Any
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from services.body.model import POSE_NAMES
-from services.io.sequence import open_sequence
+from services.geometry.camera import Rig
+from services.io.sequence import Sequence, open_sequence
 from services.render.model import ModelRenderer
 from services.render.overlay import overlay_views
+
+
+def overlay_frame(
+    seq: Sequence,
+    index: int,
+    answers: Seq[tuple[int, ArrayLike, ArrayLike]],
+    renderer: ModelRenderer,
+    *,
+    cameras: Seq[str] | None = None,
+    scale: float = 0.25,
+    columns: int | None = None,
+    label: str = "",
+) -> NDArray[np.uint8]:
+    """One frame of a sequence with each answer's model drawn in (:func:`overlay_views`), the chosen cameras tiled.
+
+    Parameters
+    ----------
+    seq : an opened sequence
+    index : the frame index
+    answers : (person id, (13,) pose radians, (3,) root metres) per answer of the frame
+    renderer : ModelRenderer
+    cameras : camera names to show, in this order (default every camera of the rig)
+    scale, columns, label : as for :func:`overlay_views`
+
+    Returns
+    -------
+    (H', W', 3) uint8 BGR image
+
+    Raises
+    ------
+    ValueError
+        If a camera is not the sequence's, or the frame index is not one of its frames.
+    """
+    names = list(seq.cameras if cameras is None else cameras)
+    unknown = [c for c in names if c not in seq.cameras]
+    if unknown or not names:
+        raise ValueError(
+            f"no camera {', '.join(map(repr, unknown)) or 'given'}; this sequence has {', '.join(seq.cameras)}"
+        )
+    rig = Rig(cameras=tuple(seq.rig[c] for c in names), fps=seq.rig.fps)
+    images = {c: seq.read_frame(c, index) for c in names}
+    return overlay_views(images, rig, answers, renderer, scale, columns, label)
 
 
 def write_overlay_video(
@@ -59,8 +105,9 @@ def write_overlay_video(
                     for p in frame.get("people") or ()
                     if p.get("angles") is not None
                 ]
-                images = {c: seq.read_frame(c, index) for c in seq.cameras}
-                tile = overlay_views(images, seq.rig, answers, renderer, scale, columns, f"frame {index}")
+                tile = overlay_frame(
+                    seq, index, answers, renderer, scale=scale, columns=columns, label=f"frame {index}"
+                )
                 tile = tile[: tile.shape[0] // 2 * 2, : tile.shape[1] // 2 * 2]
                 if writer is None:
                     fps = float(seq.rig.fps or 20.0)

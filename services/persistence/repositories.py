@@ -253,6 +253,30 @@ def create_submission(session: Session, name: str, configs: list[str], user_id: 
     return sub
 
 
+def list_submissions(
+    session: Session, limit: int = 100, user_id: int | None = None, before: int | None = None
+) -> list[tuple[Submission, dict[str, int]]]:
+    """Submissions newest first, each with its jobs counted by stored status (of one user when ``user_id``
+    is given; ids below ``before`` when given)."""
+    q = select(Submission).order_by(Submission.id.desc()).limit(limit)
+    if user_id is not None:
+        q = q.where(Submission.user_id == user_id)
+    if before is not None:
+        q = q.where(Submission.id < before)
+    subs = list(session.scalars(q))
+    counts: dict[int, dict[str, int]] = {s.id: {} for s in subs}
+    if subs:
+        rows = session.execute(
+            select(Job.submission_id, Job.status, func.count())
+            .where(Job.submission_id.in_(counts))
+            .group_by(Job.submission_id, Job.status)
+        )
+        for sub_id, status, n in rows:
+            if sub_id is not None:  # always, given the filter; the column is nullable
+                counts[sub_id][status] = int(n)
+    return [(s, counts[s.id]) for s in subs]
+
+
 def get_job(session: Session, job_id: int) -> Job | None:
     return session.get(Job, job_id)
 
@@ -697,11 +721,12 @@ def upsert_answers(session: Session, job_id: int, answers: list[PersonAnswer]) -
     upsert(session, FrameResult, [answer_row(job_id, a) for a in answers], ["job_id", "frame_index", "person_id"])
 
 
-def answers(session: Session, job_id: int) -> list[PersonAnswer]:
-    """A job's answers by frame, then person."""
-    rows = session.scalars(
-        select(FrameResult).where(FrameResult.job_id == job_id).order_by(FrameResult.frame_index, FrameResult.person_id)
-    )
+def answers(session: Session, job_id: int, frame_index: int | None = None) -> list[PersonAnswer]:
+    """A job's answers by frame, then person (those of one frame with ``frame_index``)."""
+    q = select(FrameResult).where(FrameResult.job_id == job_id)
+    if frame_index is not None:
+        q = q.where(FrameResult.frame_index == frame_index)
+    rows = session.scalars(q.order_by(FrameResult.frame_index, FrameResult.person_id))
     return [answer_from_row(r) for r in rows]
 
 

@@ -51,5 +51,8 @@ def test_every_answer_is_a_typed_model_in_the_schema(app):
             for code, response in op["responses"].items():
                 if code == "204":
                     continue
+                if set(response["content"]) == {"image/png"}:  # the overlay images
+                    assert code == "200", (method, path)
+                    continue
                 schema = response["content"]["application/json"]["schema"]
                 assert "$ref" in schema, (method, path, code, schema)

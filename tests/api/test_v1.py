@@ -146,6 +146,21 @@ def test_benchmarks_are_per_user(api, ada, bob, scene_zip, scene_dir, tmp_path):
     assert api.get(f"/v1/jobs?benchmark_id={bench['id']}", headers=bob).json()["items"] == []
 
 
+def test_a_finished_track_only_job_fills_its_own_row_of_the_benchmark_table(api, ada, scene_zip, pg_settings):
+    seq = upload(api, ada, scene_zip)
+    r = api.post("/v1/benchmarks", headers=ada, json={"sequence_ids": [seq["id"]], "configs": ["track-only"]})
+    assert r.status_code == 202, r.text
+    bench = r.json()
+    with transaction(pg_settings.database_url) as s:  # as a worker would leave it, with no answers
+        row = s.get(Job, bench["rows"][0]["job_id"])
+        row.status, row.stage, row.summary = "done", "done", {"frames": 3}
+    table = api.get(f"/v1/benchmarks/{bench['id']}", headers=ada).json()["table"]
+    assert [(t["config"], t["sequence"], t["status"]) for t in table] == [
+        ("track-only", seq["name"], "done"),
+        ("track-only", "all", "done"),
+    ]
+
+
 def test_a_job_without_library_is_refused_unless_track_only(api, ada, scene_zip):
     seq = upload(api, ada, scene_zip)
     r = api.post("/v1/jobs", headers=ada, json={"sequence_id": seq["id"], "config": "single"})
