@@ -11,13 +11,15 @@ STAMP := $(VENV)/.installed
 APT_STAMP := $(VENV)/.apt-installed
 # libusb for open3d, Mesa's EGL and llvmpipe for pyrender's offscreen rendering
 APT_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libglvnd0
+# for the tests only (not in the Docker image): chromium for the dashboard's browser tests (Playwright drives it)
+TEST_APT_PACKAGES := chromium
 
 .PHONY: install demo test lint unit bench clean apt
 
 install: $(STAMP)
 
-$(APT_STAMP):
-	@missing=""; for p in $(APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+$(APT_STAMP): Makefile
+	@missing=""; for p in $(APT_PACKAGES) $(TEST_APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -z "$$missing" ]; then :; \
 	elif [ "$$(id -u)" = "0" ]; then \
 		echo "installing Debian packages:$$missing"; \

@@ -1,4 +1,5 @@
-"""The HTTP API (FastAPI), versioned under ``/v1``: sequence uploads, libraries, jobs, benchmarks, health.
+"""The HTTP API (FastAPI), versioned under ``/v1``: sequence uploads, libraries, jobs, benchmarks, health; and
+the dashboard at ``/`` (:mod:`api.dashboard`), a static app that calls it.
 
 Every route but ``/v1/health`` needs ``Authorization: Bearer <token>`` (``posetrellis users create``), and
 each user sees only their own sequences, jobs, benchmarks and results (anyone else's id answers 404).
@@ -15,6 +16,7 @@ from fastapi import APIRouter, FastAPI, Request
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DBAPIError, OperationalError
 
+from api.dashboard import add_dashboard
 from api.deps import WorkerCensus
 from api.limits import BodyLimit, BodyTooLarge, too_large_detail
 from api.routes import benchmarks, health, jobs, libraries, sequences
@@ -39,6 +41,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     for module in (health, sequences, libraries, jobs, benchmarks):
         v1.include_router(module.router)
     app.include_router(v1)
+    add_dashboard(app)
     app.add_middleware(BodyLimit, upload_path=UPLOAD_PATH, upload_limit=cfg.max_upload_bytes)
 
     @app.exception_handler(FormatError)

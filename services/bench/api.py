@@ -11,14 +11,17 @@ frame and recording it.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import os
+import shutil
 import socket
 import subprocess
 import sys
 import tempfile
 import time
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -99,6 +102,51 @@ async def _load(
     return wall, latencies
 
 
+@contextlib.contextmanager
+def served(settings: Settings, log: Path | None = None, timeout: float = 60.0) -> Iterator[str]:
+    """``posetrellis serve`` in a subprocess on a free loopback port, on ``settings``' home, database and
+    broker, for the duration of a ``with`` block; yields its base URL (``http://127.0.0.1:PORT``).
+
+    Its output goes to ``log`` (appended) when given.
+
+    Raises
+    ------
+    RuntimeError
+        If the server exits, or does not answer ``GET /v1/health`` within ``timeout`` seconds.
+    """
+    import httpx2 as httpx
+
+    port = _free_port()
+    base = f"http://127.0.0.1:{port}"
+    cmd = [sys.executable, "-m", "services.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
+    with contextlib.ExitStack() as stack:
+        out = stack.enter_context(log.open("ab")) if log is not None else subprocess.DEVNULL
+        server = subprocess.Popen(
+            cmd, env=_environment(settings), stdout=out, stderr=subprocess.STDOUT, start_new_session=True
+        )
+        try:
+            deadline = time.monotonic() + timeout
+            while True:
+                try:
+                    if httpx.get(f"{base}/v1/health", timeout=2).status_code in (200, 503):
+                        break
+                except httpx.TransportError:
+                    pass
+                if server.poll() is not None:
+                    raise RuntimeError(f"posetrellis serve exited with {server.returncode}")
+                if time.monotonic() > deadline:
+                    raise RuntimeError(f"posetrellis serve did not answer in {timeout:.0f} s")
+                time.sleep(0.1)
+            yield base
+        finally:
+            server.terminate()
+            try:
+                server.wait(20)
+            except subprocess.TimeoutExpired:
+                server.kill()
+                server.wait()
+
+
 def bench_api(
     settings: Settings, requests: int = 2000, concurrency: int = 8, upload_mb: float = 100.0, warmup: int = 100
 ) -> BenchReport:
@@ -120,54 +168,33 @@ def bench_api(
     with transaction(settings.database_url) as s:
         _, token = repo.create_user(s, f"bench-{os.getpid()}-{time.time_ns()}")
     auth = {"Authorization": f"Bearer {token}"}
-    port = _free_port()
-    base = f"http://127.0.0.1:{port}"
     work = Path(tempfile.mkdtemp(prefix="bench-api-"))
-    cmd = [sys.executable, "-m", "services.cli", "serve", "--host", "127.0.0.1", "--port", str(port)]
-    server = subprocess.Popen(
-        cmd, env=_environment(settings), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
-    )
     try:
-        for _ in range(600):
-            try:
-                if httpx.get(f"{base}/v1/health", timeout=2).status_code in (200, 503):
-                    break
-            except httpx.TransportError:
-                pass
-            if server.poll() is not None:
-                raise RuntimeError(f"posetrellis serve exited with {server.returncode}")
-            time.sleep(0.1)
-        small = zip_stored(noise_sequence(work / "small", 2, seed=1), work / "small.zip")
-        with httpx.Client(base_url=base, headers=auth, timeout=600) as client, small.open("rb") as fh:
-            r = client.post("/v1/sequences", files={"file": ("small.zip", fh, "application/zip")})
+        with served(settings) as base:
+            small = zip_stored(noise_sequence(work / "small", 2, seed=1), work / "small.zip")
+            with httpx.Client(base_url=base, headers=auth, timeout=600) as client, small.open("rb") as fh:
+                r = client.post("/v1/sequences", files={"file": ("small.zip", fh, "application/zip")})
+                if r.status_code != 201:
+                    raise RuntimeError(f"upload answered {r.status_code}: {r.text[:300]}")
+                r = client.post("/v1/jobs", json={"sequence_id": r.json()["id"], "config": "track-only"})
+                if r.status_code != 202:
+                    raise RuntimeError(f"POST /v1/jobs answered {r.status_code}: {r.text[:300]}")
+                job_id = int(r.json()["id"])
+            path = f"/v1/jobs/{job_id}"
+            asyncio.run(_load(base, path, auth, warmup, concurrency))
+            wall, latencies = asyncio.run(_load(base, path, auth, requests, concurrency))
+
+            cams = len(default_rig().cameras)
+            frames = max(1, math.ceil(upload_mb * 1e6 / (cams * 0.93e6)))
+            big = zip_stored(noise_sequence(work / "big", frames, seed=2), work / "big.zip")
+            size = big.stat().st_size
+            with httpx.Client(base_url=base, headers=auth, timeout=3600) as client, big.open("rb") as fh:
+                t0 = time.perf_counter()
+                r = client.post("/v1/sequences", files={"file": ("big.zip", fh, "application/zip")})
+                upload_s = time.perf_counter() - t0
             if r.status_code != 201:
                 raise RuntimeError(f"upload answered {r.status_code}: {r.text[:300]}")
-            r = client.post("/v1/jobs", json={"sequence_id": r.json()["id"], "config": "track-only"})
-            if r.status_code != 202:
-                raise RuntimeError(f"POST /v1/jobs answered {r.status_code}: {r.text[:300]}")
-            job_id = int(r.json()["id"])
-        path = f"/v1/jobs/{job_id}"
-        asyncio.run(_load(base, path, auth, warmup, concurrency))
-        wall, latencies = asyncio.run(_load(base, path, auth, requests, concurrency))
-
-        cams = len(default_rig().cameras)
-        frames = max(1, math.ceil(upload_mb * 1e6 / (cams * 0.93e6)))
-        big = zip_stored(noise_sequence(work / "big", frames, seed=2), work / "big.zip")
-        size = big.stat().st_size
-        with httpx.Client(base_url=base, headers=auth, timeout=3600) as client, big.open("rb") as fh:
-            t0 = time.perf_counter()
-            r = client.post("/v1/sequences", files={"file": ("big.zip", fh, "application/zip")})
-            upload_s = time.perf_counter() - t0
-        if r.status_code != 201:
-            raise RuntimeError(f"upload answered {r.status_code}: {r.text[:300]}")
     finally:
-        server.terminate()
-        try:
-            server.wait(20)
-        except subprocess.TimeoutExpired:
-            server.kill()
-        import shutil
-
         shutil.rmtree(work, ignore_errors=True)
     rps = requests / wall
     p50, p99 = 1000 * _percentile(latencies, 50), 1000 * _percentile(latencies, 99)

@@ -22,6 +22,7 @@ def _extra_benchmarks() -> list[Any]:
     """Benchmarks of the pipeline stages, each a module with ``register_bench(bench_subparsers)``."""
     from services.cli import (
         bench_api,
+        bench_dashboard,
         bench_evidence,
         bench_hypotheses,
         bench_motion,
@@ -44,6 +45,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_motion,
         bench_temporal,
         bench_api,
+        bench_dashboard,
         bench_papf,
         bench_table,
     ]
