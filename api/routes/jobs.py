@@ -247,6 +247,10 @@ def _rounded(values: Any, digits: int) -> list[float]:
     return [round(float(x), digits) for x in values]
 
 
+def _cm(value: float | None) -> float | None:
+    return None if value is None else round(value, 2)
+
+
 @router.get("/{job_id}/frames", response_model=JobFrames, responses={404: {"model": Error}})
 def get_frames(job_id: PathId, session: SessionDep, user: CurrentUser) -> JobFrames:
     """The job's answers per frame, compact (errors, roots and joints per person; misses per frame): those
@@ -256,16 +260,15 @@ def get_frames(job_id: PathId, session: SessionDep, user: CurrentUser) -> JobFra
     job = owned_job(session, job_id, user)
     rec = session.get(SequenceRecord, job.sequence_id)
     people: dict[int, PersonFrames] = {}
-    for a in repo.answers(session, job_id):
-        p = people.setdefault(
-            a.person_id, PersonFrames(id=a.person_id, frames=[], error_cm=[], smoothed_error_cm=[], root=[], joints=[])
-        )
-        p.frames.append(a.frame_index)
-        p.error_cm.append(None if a.online.error_cm is None else round(a.online.error_cm, 2))
-        sm = None if a.smoothed is None else a.smoothed.error_cm
-        p.smoothed_error_cm.append(None if sm is None else round(sm, 2))
-        p.root.append(_rounded(a.online.root, 3))
-        p.joints.append(None if a.online.joints is None else _rounded(a.online.joints.ravel(), 3))
+    for index, person, error, smoothed, root, joints in repo.answer_series(session, job_id):
+        if person not in people:
+            people[person] = PersonFrames(id=person, frames=[], error_cm=[], smoothed_error_cm=[], root=[], joints=[])
+        p = people[person]
+        p.frames.append(index)
+        p.error_cm.append(_cm(error))
+        p.smoothed_error_cm.append(_cm(smoothed))
+        p.root.append(_rounded(root, 3))
+        p.joints.append(None if joints is None else _rounded((x for joint in joints for x in joint), 3))
     evaluations = repo.evaluations(session, job_id) or []
     return JobFrames(
         job_id=job.id,

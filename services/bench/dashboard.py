@@ -4,10 +4,11 @@ The job is synthetic but stored as a worker stores one: a sequence of ``frames``
 half size, a textured background per camera) with per-frame answers (poses of a walking person, errors,
 some frames missed) and its summary, marked succeeded. The server is ``posetrellis serve`` in a subprocess
 (:func:`services.bench.api.served`), the browser Debian's ``chromium`` driven by Playwright (the ``dev``
-extra), signed in with a fresh token. Each load opens ``/#/jobs/ID`` in a new tab and reads the page's
-performance marks: ``job-ready`` (status, summary, plot and 3D view drawn) and ``overlay-ready`` (the
-first overlay image shown), in ms from the start of navigation. The first load meets a fresh server (its
-first overlay compiles or loads the renderer's kernels); the median is over the others.
+extra), signed in with a fresh token. Each load opens ``/#/jobs/ID`` in a new browser context (an empty
+cache, as on a first visit) and reads the page's performance marks: ``job-ready`` (status, summary, plot
+and 3D view drawn) and ``overlay-ready`` (the first overlay image shown), in ms from the start of
+navigation. The first load meets a fresh server (its first overlay compiles or loads the renderer's
+kernels); the median is over the others.
 """
 
 from __future__ import annotations
@@ -120,16 +121,17 @@ def _load_times(base: str, token: str, job_id: int, loads: int) -> list[dict[str
     with sync_playwright() as p:
         browser = p.chromium.launch(executable_path=CHROMIUM)
         try:
-            context = browser.new_context()
-            context.add_init_script(script)
             for _ in range(loads):
+                # a new context each time: an empty cache, as on a first visit
+                context = browser.new_context()
+                context.add_init_script(script)
                 page = context.new_page()
                 page.goto(f"{base}/#/jobs/{job_id}")
                 page.wait_for_function(
                     "() => performance.getEntriesByName('posetrellis:overlay-ready').length > 0", timeout=120_000
                 )
                 out.append(page.evaluate(marks))
-                page.close()
+                context.close()
         finally:
             browser.close()
     return out

@@ -730,6 +730,27 @@ def answers(session: Session, job_id: int, frame_index: int | None = None) -> li
     return [answer_from_row(r) for r in rows]
 
 
+def answer_series(
+    session: Session, job_id: int
+) -> list[tuple[int, int, float | None, float | None, list[float], list[list[float]] | None]]:
+    """What a plot of a job's answers needs, by frame then person, without building the answers: frame
+    index, person id, on-line and smoothed errors (cm), and the on-line root and joints as stored
+    (``[x, y, z]`` and 8 of them, metres; joints None without a pose)."""
+    rows = session.execute(
+        select(
+            FrameResult.frame_index,
+            FrameResult.person_id,
+            FrameResult.error_cm,
+            FrameResult.smoothed_error_cm,
+            FrameResult.root,
+            FrameResult.joints,
+        )
+        .where(FrameResult.job_id == job_id)
+        .order_by(FrameResult.frame_index, FrameResult.person_id)
+    )
+    return [(int(i), int(p), e, se, root, joints) for i, p, e, se, root, joints in rows]
+
+
 def upsert_evaluations(session: Session, job_id: int, evaluations: list[FrameEvaluation]) -> None:
     """Store frames' evaluations against ground truth, keyed by job and frame."""
     rows = [

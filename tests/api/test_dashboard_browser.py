@@ -80,7 +80,7 @@ def token(deployment: Deployment) -> str:
 
 
 @pytest.fixture(scope="module")
-def scene_zip(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def walk_zip(tmp_path_factory: pytest.TempPathFactory) -> Path:
     folder = write_scene(tmp_path_factory.mktemp("webscene") / "walk", n_frames=FRAMES, seed=5)
     out = folder.parent / "walk.zip"
     with zipfile.ZipFile(out, "w") as zf:
@@ -141,7 +141,7 @@ OVERLAY_AT = """(frame) => {
 }"""
 
 
-def test_sign_in_upload_run_watch_the_plot_and_download(page, base, token, scene_zip, deployment):
+def test_sign_in_upload_run_watch_the_plot_and_download(page, base, token, walk_zip, deployment):
     page.goto(base + "/")
     page.get_by_label("API token").fill("not-a-token")
     page.get_by_role("button", name="Sign in").click()
@@ -149,7 +149,7 @@ def test_sign_in_upload_run_watch_the_plot_and_download(page, base, token, scene
     sign_in(page, base, token)
     expect(page.get_by_text("No jobs yet.")).to_be_visible()
 
-    upload(page, scene_zip)
+    upload(page, walk_zip)
     expect(page.locator("#upload-status")).to_have_text(re.compile(r"Uploaded walk: 3 cameras, 6 frames \(id \d+\)\."))
     expect(page.locator("#sequences")).to_contain_text("walk")
     page.evaluate(WATCH)
@@ -245,9 +245,9 @@ def test_a_failed_job_shows_its_error_in_words(page, base, token, deployment, tm
     expect(page.locator(f"#job-row-{job_id}")).to_contain_text(error)
 
 
-def test_a_benchmark_shows_its_table(page, base, token, scene_zip):
+def test_a_benchmark_shows_its_table(page, base, token, walk_zip):
     sign_in(page, base, token)
-    upload(page, scene_zip)
+    upload(page, walk_zip)
     expect(page.locator("#upload-status")).to_contain_text("Uploaded walk")
     page.get_by_role("link", name="Benchmarks").click()
     expect(page.get_by_text("No benchmarks yet.")).to_be_visible()

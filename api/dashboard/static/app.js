@@ -384,7 +384,9 @@
   // -- one job ----------------------------------------------------------------------------------------
   async function jobPage(id) {
     const mine = page;
+    // the page's two requests go out together; the sequence's name and cameras follow the first paint
     const framesReq = api(`/v1/jobs/${id}/frames`);
+    framesReq.catch(() => null);
     const error = alertBox();
     show(`Job ${id}`, error);
     let job;
@@ -394,8 +396,6 @@
       problem(error, err);
       return;
     }
-    framesReq.catch(() => null);
-    const sequence = await api(`/v1/sequences/${job.sequence_id}`).catch(() => null);
     if (!alive(mine)) return;
 
     const view = {
@@ -424,9 +424,7 @@
       "p",
       { class: "about" },
       `${job.config}${job.library ? ` with library ${job.library}` : ""} on `,
-      sequence
-        ? `${sequence.name} (${sequence.cameras.length} cameras, ${sequence.frames} frames, ${sequence.fps} fps)`
-        : `sequence ${job.sequence_id}`,
+      el("span", { id: "job-sequence", text: `sequence ${job.sequence_id}` }),
       job.benchmark_id
         ? el(
             "span",
@@ -485,12 +483,7 @@
         },
       }),
     );
-    const cameraSelect = el(
-      "select",
-      { id: "camera" },
-      el("option", { value: "", text: "All cameras" }),
-      ...(sequence ? sequence.cameras : []).map((c) => el("option", { value: c, text: c })),
-    );
+    const cameraSelect = el("select", { id: "camera" }, el("option", { value: "", text: "All cameras" }));
     const overlayImg = el("img", { id: "overlay", alt: "", class: "overlay" });
     const overlayNote = el("p", { id: "overlay-note", class: "note", "aria-live": "polite" });
 
@@ -1045,6 +1038,16 @@
     performance.mark("posetrellis:job-ready");
     document.body.dataset.ready = `job-${id}`;
     loadOverlay();
+    api(`/v1/sequences/${job.sequence_id}`)
+      .then((seq) => {
+        if (!alive(mine)) return;
+        setText(
+          about.querySelector("#job-sequence"),
+          `${seq.name} (${seq.cameras.length} cameras, ${seq.frames} frames, ${seq.fps} fps)`,
+        );
+        cameraSelect.append(...seq.cameras.map((c) => el("option", { value: c, text: c })));
+      })
+      .catch((err) => problem(error, err));
 
     let tracked = job.progress.trajectory.done;
     let lastFrames = performance.now();
