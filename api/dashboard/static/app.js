@@ -172,6 +172,27 @@
     return el("p", { role: "alert", class: "problem", hidden: true });
   }
 
+  function section(key, title, cls, ...content) {
+    // a section named by its heading
+    return el(
+      "section",
+      { "aria-labelledby": `h-${key}`, class: cls },
+      el("h2", { id: `h-${key}`, text: title }),
+      ...content,
+    );
+  }
+
+  function dataTable(id, caption, headers, body) {
+    // a table with its column headers (and a caption for screen readers, where the heading does not say it)
+    return el(
+      "table",
+      { id },
+      caption ? el("caption", { class: "visually-hidden", text: caption }) : null,
+      el("thead", {}, el("tr", {}, ...headers.map((t) => el("th", { scope: "col", text: t })))),
+      body,
+    );
+  }
+
   function progressBar(id, label) {
     const bar = el("progress", { id, max: 1, value: 0 });
     const text = el("span", { class: "count" });
@@ -262,29 +283,20 @@
     const live = el("p", { id: "jobs-live", class: "visually-hidden", "aria-live": "polite" });
     const error = alertBox();
     const body = el("tbody");
-    const table = el(
-      "table",
-      { id: "jobs" },
-      el("caption", { class: "visually-hidden", text: "Your jobs, newest first" }),
-      el(
-        "thead",
-        {},
-        el(
-          "tr",
-          {},
-          ...[
-            "Job",
-            "Sequence",
-            "Configuration",
-            "Status",
-            "Progress",
-            "Mean error",
-            "Misses",
-            "Seconds per triplet",
-            "Created",
-          ].map((t) => el("th", { scope: "col", text: t })),
-        ),
-      ),
+    const table = dataTable(
+      "jobs",
+      "Your jobs, newest first",
+      [
+        "Job",
+        "Sequence",
+        "Configuration",
+        "Status",
+        "Progress",
+        "Mean error",
+        "Misses",
+        "Seconds per triplet",
+        "Created",
+      ],
       body,
     );
     const empty = el(
@@ -489,10 +501,10 @@
 
     main.append(
       about,
-      el(
-        "section",
-        { "aria-labelledby": "h-status", class: "card" },
-        el("h2", { id: "h-status", text: "Status" }),
+      section(
+        "status",
+        "Status",
+        "card",
         statusLine,
         stageLine,
         detect.node,
@@ -504,32 +516,21 @@
       el(
         "div",
         { class: "side-by-side" },
-        el(
-          "section",
-          { "aria-labelledby": "h-summary", class: "card summary" },
-          el("h2", { id: "h-summary", text: "Summary" }),
-          summary,
-        ),
-        el(
-          "section",
-          { "aria-labelledby": "h-plot", class: "card grow" },
-          el("h2", { id: "h-plot", text: "Per-frame error" }),
-          plotBox,
-          plotTable,
-        ),
+        section("summary", "Summary", "card summary", summary),
+        section("plot", "Per-frame error", "card grow", plotBox, plotTable),
       ),
-      el(
-        "section",
-        { "aria-labelledby": "h-downloads", class: "card" },
-        el("h2", { id: "h-downloads", text: "Downloads" }),
+      section(
+        "downloads",
+        "Downloads",
+        "card",
         el("div", { class: "buttons" }, ...downloads),
         downloadNote,
         downloadError,
       ),
-      el(
-        "section",
-        { "aria-labelledby": "h-frame", class: "card" },
-        el("h2", { id: "h-frame", text: "Frame" }),
+      section(
+        "frame",
+        "Frame",
+        "card",
         el(
           "div",
           { class: "buttons" },
@@ -1117,39 +1118,24 @@
       el(
         "div",
         { class: "fields" },
-        el("label", { for: "job-sequence", text: "Sequence" }),
-        seqSelect,
-        el("label", { for: "job-config", text: "Configuration" }),
-        configSelect,
-        el("label", { for: "job-library", text: "Library" }),
-        librarySelect,
-        el("label", { for: "job-overrides", text: "Overrides (JSON, optional)" }),
-        overrides,
-        el("label", { for: "job-chunk", text: "Frames per task (optional)" }),
-        chunk,
-        el("label", { for: "job-seed", text: "Seed" }),
-        seed,
+        ...[
+          ["Sequence", seqSelect],
+          ["Configuration", configSelect],
+          ["Library", librarySelect],
+          ["Overrides (JSON, optional)", overrides],
+          ["Frames per task (optional)", chunk],
+          ["Seed", seed],
+        ].flatMap(([text, field]) => [el("label", { for: field.id, text }), field]),
       ),
       el("button", { type: "submit", text: "Start job" }),
       jobError,
     );
 
     const body = el("tbody");
-    const table = el(
-      "table",
-      { id: "sequences" },
-      el("caption", { class: "visually-hidden", text: "Your sequences, newest first" }),
-      el(
-        "thead",
-        {},
-        el(
-          "tr",
-          {},
-          ...["Sequence", "Frames", "Cameras", "Frame rate", "Ground truth", "Size", "Uploaded", ""].map((t) =>
-            el("th", { scope: "col", text: t }),
-          ),
-        ),
-      ),
+    const table = dataTable(
+      "sequences",
+      "Your sequences, newest first",
+      ["Sequence", "Frames", "Cameras", "Frame rate", "Ground truth", "Size", "Uploaded", ""],
       body,
     );
     const empty = el("p", { text: "No sequences yet: upload one above.", hidden: true });
@@ -1292,21 +1278,10 @@
     const mine = page;
     const error = alertBox();
     const body = el("tbody");
-    const table = el(
-      "table",
-      { id: "benchmarks" },
-      el("caption", { class: "visually-hidden", text: "Your benchmarks, newest first" }),
-      el(
-        "thead",
-        {},
-        el(
-          "tr",
-          {},
-          ...["Benchmark", "Configurations", "Progress", "Failed", "Created"].map((t) =>
-            el("th", { scope: "col", text: t }),
-          ),
-        ),
-      ),
+    const table = dataTable(
+      "benchmarks",
+      "Your benchmarks, newest first",
+      ["Benchmark", "Configurations", "Progress", "Failed", "Created"],
       body,
     );
     const empty = el("p", { text: "No benchmarks yet.", hidden: true });
@@ -1402,8 +1377,8 @@
       `Benchmark ${id}`,
       error,
       el("section", { class: "card" }, live, bar.node),
-      el("section", { "aria-labelledby": "h-table" }, el("h2", { id: "h-table", text: "Table 1" }), tableBox),
-      el("section", { "aria-labelledby": "h-bjobs" }, el("h2", { id: "h-bjobs", text: "Jobs" }), jobsBox),
+      section("table", "Table 1", null, tableBox),
+      section("bjobs", "Jobs", null, jobsBox),
     );
     const names = new Map((await allSequences().catch(() => [])).map((s) => [s.id, s.name]));
     const cols = [
@@ -1436,10 +1411,10 @@
         const words = `${b.done} of ${b.total} jobs succeeded, ${failed} failed, ${active} queued or running`;
         setText(live, words);
         tableBox.replaceChildren(
-          el(
-            "table",
-            { id: "table1-rows" },
-            el("thead", {}, el("tr", {}, ...cols.map(([, t]) => el("th", { scope: "col", text: t })))),
+          dataTable(
+            "table1-rows",
+            null,
+            cols.map(([, t]) => t),
             el(
               "tbody",
               {},
@@ -1454,20 +1429,10 @@
           ),
         );
         jobsBox.replaceChildren(
-          el(
-            "table",
-            {},
-            el(
-              "thead",
-              {},
-              el(
-                "tr",
-                {},
-                ...["Job", "Sequence", "Configuration", "Status", "Mean error", "Misses", "Seconds per triplet"].map(
-                  (t) => el("th", { scope: "col", text: t }),
-                ),
-              ),
-            ),
+          dataTable(
+            null,
+            null,
+            ["Job", "Sequence", "Configuration", "Status", "Mean error", "Misses", "Seconds per triplet"],
             el(
               "tbody",
               {},
