@@ -9,6 +9,7 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 APT_STAMP := $(VENV)/.apt-installed
+TEST_APT_STAMP := $(VENV)/.apt-test-installed
 # libusb for open3d, Mesa's EGL and llvmpipe for pyrender's offscreen rendering
 APT_PACKAGES := libusb-1.0-0 libegl1 libegl-mesa0 libgl1-mesa-dri libgles2 libglvnd0
 # for the tests only (not in the Docker image): chromium for the dashboard's browser tests (Playwright drives it)
@@ -18,8 +19,9 @@ TEST_APT_PACKAGES := chromium
 
 install: $(STAMP)
 
-$(APT_STAMP): Makefile
-	@missing=""; for p in $(APT_PACKAGES) $(TEST_APT_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
+# install the Debian packages named in $(1) that are missing (as root; otherwise print the line to run)
+define apt_install
+	@missing=""; for p in $(1); do dpkg -s $$p >/dev/null 2>&1 || missing="$$missing $$p"; done; \
 	if [ -z "$$missing" ]; then :; \
 	elif [ "$$(id -u)" = "0" ]; then \
 		echo "installing Debian packages:$$missing"; \
@@ -28,6 +30,13 @@ $(APT_STAMP): Makefile
 		echo "missing Debian packages; run: sudo apt-get install -y$$missing"; \
 	fi
 	@mkdir -p $(VENV) && touch $@
+endef
+
+$(APT_STAMP): Makefile
+	$(call apt_install,$(APT_PACKAGES))
+
+$(TEST_APT_STAMP): Makefile
+	$(call apt_install,$(TEST_APT_PACKAGES))
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -56,7 +65,7 @@ lint: install
 	$(BIN)/ruff format --check services workers api tests migrations
 	$(BIN)/mypy
 
-unit: install
+unit: install $(TEST_APT_STAMP)
 	$(BIN)/python -m tests.helpers.with_servers -- $(BIN)/pytest -q
 
 test: lint unit
