@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 import time
 from collections import OrderedDict
@@ -315,6 +316,18 @@ def warm_up(settings: Settings, library: str | None = None, jobs: int = 8) -> li
     return warmed
 
 
+def public_reason(reason: str, settings: Settings) -> str:
+    """A failure's reason without the server's folders: a path inside a stored sequence is given relative
+    to the sequence (``frames/cam0/000004.png``), any other under ``POSETRELLIS_HOME`` relative to it. The
+    reason is shown over HTTP (job status, dashboard), which names no server path."""
+    seqs = {str(settings.sequences_dir), str(settings.sequences_dir.resolve())}
+    for folder in sorted(seqs, key=len, reverse=True):
+        reason = re.sub(re.escape(folder + os.sep) + r"[^/\s]+" + re.escape(os.sep), "", reason)
+    for folder in sorted({str(settings.home), str(settings.home.resolve())}, key=len, reverse=True):
+        reason = reason.replace(folder + os.sep, "$POSETRELLIS_HOME/").replace(folder, "$POSETRELLIS_HOME")
+    return reason
+
+
 def fail(settings: Settings, job_id: int, reason: str) -> None:
     with transaction(settings.database_url) as s:
-        repo.fail_job(s, job_id, reason)
+        repo.fail_job(s, job_id, public_reason(reason, settings))

@@ -177,7 +177,8 @@ def test_a_frame_that_fails_for_good_fails_the_job_with_the_reason(redis_pg, tmp
         submit.enqueue(s, redis_pg.app, job_id)
     status = redis_pg.wait(job_id, timeout=120)
     assert status["status"] == "failed"
-    assert status["error"].startswith("chunk ") and "000004.png" in status["error"], status["error"]
+    assert status["error"].startswith("chunk ") and "frames/cam0/000004.png" in status["error"], status["error"]
+    assert str(redis_pg.settings.home) not in status["error"]  # shown over HTTP: no server folder
     with pytest.raises(JobNotDone, match="is failed, not done"):
         redis_pg.result(job_id)
 

@@ -84,3 +84,18 @@ def test_a_worker_warms_up_for_the_unfinished_jobs(tmp_path, scene):
     lookup = next(iter(pipeline._LOOKUPS.values()))
     with open_sequence(scene) as seq:
         assert pipeline.lookup_for(seq.rig, job_config("single").preprocess) is lookup
+
+
+def test_a_failure_reason_names_no_server_folder(tmp_path):
+    settings = Settings(home=tmp_path / "home")
+    stored = settings.sequences_dir / "0123abcd"
+    reason = (
+        f"chunk 1: FormatError: {stored}/frames/cam0/000004.png: truncated PNG; "
+        f"library {settings.home}/libs/x.ptlib missing"
+    )
+    public = runners.public_reason(reason, settings)
+    assert public == (
+        "chunk 1: FormatError: frames/cam0/000004.png: truncated PNG; library $POSETRELLIS_HOME/libs/x.ptlib missing"
+    )
+    assert str(tmp_path) not in public
+    assert runners.public_reason("no path here", settings) == "no path here"
