@@ -41,6 +41,9 @@ def add_dashboard(app: FastAPI) -> None:
 
     @app.get("/", include_in_schema=False)
     def dashboard() -> FileResponse:
+        from api.routes.jobs import warm_overlays
+
+        warm_overlays()  # a person opened the dashboard: overlays will follow
         return FileResponse(STATIC / "index.html", headers=HEADERS)
 
     app.mount(ASSETS, _Assets(directory=STATIC), name="dashboard")

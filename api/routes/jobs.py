@@ -3,6 +3,7 @@ dashboard's), cancel; each user sees only their own."""
 
 from __future__ import annotations
 
+import threading
 from functools import cache
 from typing import TYPE_CHECKING, Annotated, Any, Literal
 
@@ -288,6 +289,28 @@ def _renderer() -> ModelRenderer:
     from services.render.model import ModelRenderer
 
     return ModelRenderer()
+
+
+_warming = threading.Lock()
+
+
+def warm_overlays() -> None:
+    """Build the overlay renderer and draw one small overlay in a background thread, once per process,
+    so that a dashboard's first overlay does not wait for imports and compiled kernels (about 1 s here)."""
+    if not _warming.acquire(blocking=False):
+        return
+
+    def warm() -> None:
+        import numpy as np
+
+        from services.geometry.camera import Camera, Rig
+        from services.render.overlay import overlay_views
+
+        cam = Camera.look_at("warm", (0.0, -4.0, 1.5), (0.0, 0.0, 1.0), 160, 120, 120.0)
+        image = np.zeros((120, 160, 3), np.uint8)
+        overlay_views({"warm": image}, Rig(cameras=(cam,)), [(0, np.zeros(13), (0.0, 0.0, 1.0))], _renderer())
+
+    threading.Thread(target=warm, name="warm-overlays", daemon=True).start()
 
 
 @router.get(
