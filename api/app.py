@@ -13,6 +13,7 @@ from __future__ import annotations
 import logging
 
 from fastapi import APIRouter, FastAPI, Request
+from fastapi.middleware.gzip import GZipMiddleware
 from fastapi.responses import JSONResponse
 from sqlalchemy.exc import DBAPIError, OperationalError
 
@@ -43,6 +44,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(v1)
     add_dashboard(app)
     app.add_middleware(BodyLimit, upload_path=UPLOAD_PATH, upload_limit=cfg.max_upload_bytes)
+    # result documents, per-frame series and exports are JSON or text that compress about tenfold
+    app.add_middleware(GZipMiddleware, minimum_size=4096)
 
     @app.exception_handler(FormatError)
     async def _format_error(_: Request, exc: FormatError) -> JSONResponse:

@@ -85,6 +85,10 @@ def test_frames_give_each_persons_answers_and_the_misses(api, pg_settings, finis
     assert person["error_cm"] == pytest.approx(online, abs=0.005)
     assert len(r.content) < len(result.content) / 4
     assert api.get(f"/v1/jobs/{job_id}/frames", headers=bob).status_code == 404
+    # compressed for a client that accepts it (the bytes on the wire; httpx decompresses)
+    zipped = api.get(f"/v1/jobs/{job_id}/frames", headers={**auth, "Accept-Encoding": "gzip"})
+    assert zipped.headers["content-encoding"] == "gzip" and zipped.json() == doc
+    assert int(zipped.headers["content-length"]) < len(r.content) / 3
 
 
 def test_frames_of_a_job_without_answers_are_empty_lists(api, ada, scene_zip):
