@@ -17,6 +17,19 @@ so rest-pose conventions, rotation orders and bone axes of the file do not matte
 Angles are clipped to the model's joint limits. The torso centre (the model's root) lies on the
 line from the hip-joint centre to the base of the neck at :data:`TORSO_CENTRE_FRACTION` of the way.
 Legs are kept as bone directions; see :class:`services.motion.track.BodyMotion`.
+
+The whole captured upper body is kept too (:func:`upper_body`, a
+:class:`~services.motion.track.UpperBody`), for actors driven by the capture itself: the world
+orientation of the captured abdomen (the mean over the spine joints from the pelvis up to the
+chest), chest (where the arms branch), clavicle, head, shoulder, elbow and wrist joints, each
+turned by a constant so that
+it is the pelvis's (forward, left, up) frame in the clip's *neutral frames* (both upper arms within
+:data:`NEUTRAL_ARM_DEG` of hanging, hips-to-neck within :data:`NEUTRAL_TRUNK_DEG` of vertical; all
+frames where fewer than a tenth are), and the limb directions as captured. The constant is the
+element-wise median over the neutral frames, projected onto a rotation, so a few odd neutral frames
+do not move it. Where the files place their joints differently (CMU's ``Neck`` sits at the chest,
+Bandai Namco's shoulder joints 10 cm from the midline), the actor keeps its own layout in the
+neutral pose and moves it as the capture's joints turn away from theirs.
 """
 
 from __future__ import annotations
@@ -27,9 +40,14 @@ from numpy.typing import NDArray
 from services.body.model import rot_x, rot_y
 from services.motion.skeleton import MocapClip
 from services.motion.structure import JOINT_ALIASES, body_joints
-from services.motion.track import BodyMotion, clamp_to_limits, resample
+from services.motion.track import BodyMotion, UpperBody, clamp_to_limits, resample
 
 FloatArray = NDArray[np.float64]
+
+NEUTRAL_ARM_DEG = 35.0
+"""A frame is neutral when both upper arms point within this angle of straight down ..."""
+NEUTRAL_TRUNK_DEG = 20.0
+"""... and the hips-to-neck direction within this angle of vertical."""
 
 TORSO_CENTRE_FRACTION = 0.52
 """Where the torso centre lies from the hip-joint centre (0) to the base of the neck (1): the
@@ -142,6 +160,101 @@ def _bones(a: FloatArray, b: FloatArray) -> FloatArray:
     return _unit(b - a)
 
 
+def _ancestors(parents: tuple[int, ...], j: int) -> list[int]:
+    """``j`` and the joints above it, up to the root."""
+    out = []
+    while j >= 0:
+        out.append(j)
+        j = parents[j]
+    return out
+
+
+def _common_ancestor(parents: tuple[int, ...], a: int, b: int) -> int:
+    above = set(_ancestors(parents, a))
+    return next(k for k in _ancestors(parents, b) if k in above)
+
+
+def _to_rotation(M: FloatArray) -> FloatArray:
+    """The rotation nearest to each ``(..., 3, 3)`` matrix (SVD, determinant +1)."""
+    U, _, Vt = np.linalg.svd(M)
+    U[..., :, -1] *= np.sign(np.linalg.det(U @ Vt))[..., None]
+    out: FloatArray = U @ Vt
+    return out
+
+
+def neutral_frames(up_arms: FloatArray, trunk: FloatArray) -> NDArray[np.bool_]:
+    """Frames ``(F,)`` whose upper arms ``(F, 2, 3)`` hang and whose trunk ``(F, 3)`` is upright (unit vectors).
+
+    All frames where fewer than a tenth (and fewer than 3) qualify.
+    """
+    hang = np.all(-up_arms[..., 2] >= np.cos(np.deg2rad(NEUTRAL_ARM_DEG)), axis=1)
+    upright = trunk[:, 2] >= np.cos(np.deg2rad(NEUTRAL_TRUNK_DEG))
+    ok = hang & upright
+    if ok.sum() < max(3, 0.1 * len(ok)):
+        return np.ones(len(ok), dtype=bool)
+    out: NDArray[np.bool_] = ok
+    return out
+
+
+def calibrated(G: FloatArray, Y: FloatArray, neutral: NDArray[np.bool_]) -> FloatArray:
+    """Joint orientations ``G (F, 3, 3)`` turned by the constant that makes them ``Y`` in the neutral frames.
+
+    The constant ``K`` is the element-wise median of ``G^T Y`` over the neutral frames, projected
+    onto a rotation; the result is ``G K``.
+    """
+    K = _to_rotation(np.median(np.einsum("fji,fjk->fik", G[neutral], Y[neutral]), axis=0))
+    out: FloatArray = G @ K
+    return out
+
+
+def upper_body(
+    parents: tuple[int, ...], j: dict[str, int], pos: FloatArray, rot: FloatArray, pelvis_rot: FloatArray
+) -> UpperBody:
+    """The captured upper body (see the module's doc) from resampled positions and orientations.
+
+    Parameters
+    ----------
+    parents : tuple of int
+    j : dict
+        The body's joints (:func:`find_joints`).
+    pos : (F, J, 3) float array, world frame
+    rot : (F, J, 3, 3) float array, world orientations of the joints' local frames
+    pelvis_rot : (F, 3, 3) float array
+        The pelvis frame (forward, left, up; upright).
+    """
+    chest = _common_ancestor(parents, j["l_shoulder"], j["r_shoulder"])
+    pelvis = _common_ancestor(parents, j["l_hip"], j["r_hip"])
+    spine = [k for k in _ancestors(parents, chest) if k != chest and pelvis in _ancestors(parents, k)] or [pelvis]
+    limbs = np.zeros((pos.shape[0], 2, 3, 3))
+    for k, s in enumerate("lr"):
+        limbs[:, k, 0] = _bones(pos[:, j[f"{s}_shoulder"]], pos[:, j[f"{s}_elbow"]])
+        limbs[:, k, 1] = _bones(pos[:, j[f"{s}_elbow"]], pos[:, j[f"{s}_wrist"]])
+        hand = pos[:, j[f"{s}_hand_tip"]] - pos[:, j[f"{s}_wrist"]]
+        has_hand = np.linalg.norm(hand, axis=1) > 1e-6
+        limbs[:, k, 2] = np.where(has_hand[:, None], _unit(hand), limbs[:, k, 1])
+    hips = 0.5 * (pos[:, j["l_hip"]] + pos[:, j["r_hip"]])
+    neutral = neutral_frames(limbs[:, :, 0], _unit(pos[:, j["neck"]] - hips))
+
+    def frame_of(k: int) -> FloatArray:
+        return calibrated(rot[:, k], pelvis_rot, neutral)
+
+    def clavicle(side: str) -> FloatArray:
+        above = parents[j[f"{side}_shoulder"]]
+        return frame_of(above if above != chest and above >= 0 else chest)
+
+    arms = np.stack(
+        [np.stack([frame_of(j[f"{s}_{b}"]) for b in ("shoulder", "elbow", "wrist")], axis=1) for s in "lr"], axis=1
+    )
+    return UpperBody(
+        abdomen=_to_rotation(np.mean([frame_of(k) for k in spine], axis=0)),
+        chest=frame_of(chest),
+        clavicles=np.stack([clavicle("l"), clavicle("r")], axis=1),
+        head=frame_of(j["head"]),
+        limbs=limbs,
+        arms=arms,
+    )
+
+
 def retarget(clip: MocapClip, fps: float = 20.0) -> BodyMotion:
     """Retarget a motion-capture clip to a :class:`~services.motion.track.BodyMotion` at ``fps``.
 
@@ -198,6 +311,7 @@ def retarget(clip: MocapClip, fps: float = 20.0) -> BodyMotion:
         leg_length=leg_length,
         grounded="clip",
         source=f"{clip.name} ({clip.dialect}, {clip.unit}, {clip.up_axis} up, {clip.fps:g} fps)",
+        upper=upper_body(clip.parents, j, pos, rot, pelvis_rot),
     )
 
 
@@ -207,4 +321,12 @@ def torso_centre(motion_pelvis: FloatArray, neck: FloatArray) -> FloatArray:
     return out
 
 
-__all__ = ["JOINT_ALIASES", "TORSO_CENTRE_FRACTION", "find_joints", "resample", "retarget", "torso_centre"]
+__all__ = [
+    "JOINT_ALIASES",
+    "TORSO_CENTRE_FRACTION",
+    "find_joints",
+    "resample",
+    "retarget",
+    "torso_centre",
+    "upper_body",
+]

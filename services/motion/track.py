@@ -4,7 +4,10 @@ A :class:`BodyMotion` is the 13-DOF upper-body pose of :mod:`services.body.model
 what the model lacks and a rendered person needs: the pelvis (hip-joint centre) trajectory and
 orientation, the directions of the leg bones and the wrist flexion. Retargeted motion capture
 (:mod:`services.motion.retarget`) and procedural motion (:mod:`services.motion.procedural`) both
-produce it; :mod:`services.scene.actor` poses an actor from it.
+produce it; :mod:`services.scene.actor` poses an actor from it. Motion capture also carries its
+whole upper-body skeleton as captured (:class:`UpperBody`: spine, clavicles, head and limb
+directions, beyond what the 13 angles can say), so that an actor can be driven by the capture
+itself rather than by the model.
 
 Conventions: world metres, z up. ``torso_phi`` (``angles[:, 0]``) is kept continuous (not
 wrapped) so that a full turn reads as 2 pi; wrap it with :func:`services.body.model.wrap_angle`
@@ -13,6 +16,7 @@ where a pose vector in [-pi, pi) is wanted. Frames ``(x forward, y left, z up)``
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -23,6 +27,96 @@ from services.body.model import DEFAULT_LIMITS, N_DOF, rot_z
 FloatArray = NDArray[np.float64]
 
 LEG_BONES = ("thigh", "shin", "foot")
+ARM_BONES = ("upper_arm", "forearm", "hand")
+
+
+def _rotate_frames(Rz: FloatArray, R: FloatArray) -> FloatArray:
+    out: FloatArray = np.einsum("ij,...jk->...ik", Rz, R)
+    return out
+
+
+def _rotate_vectors(Rz: FloatArray, v: FloatArray) -> FloatArray:
+    out: FloatArray = np.einsum("ij,...j->...i", Rz, v)
+    return out
+
+
+@dataclass(frozen=True)
+class UpperBody:
+    """The captured upper-body skeleton, free of the performer's size and the file's conventions.
+
+    Each frame of a captured joint is its world orientation from the capture's forward kinematics,
+    turned by a constant per joint and clip so that in the clip's neutral frames (arms hanging,
+    trunk upright) it is the pelvis's frame (:mod:`services.motion.retarget`); an actor built on
+    these frames with its own bone lengths is the capture's skeleton at the actor's size. Columns of
+    every frame are (forward, left, up), world frame.
+
+    Attributes
+    ----------
+    abdomen : (F, 3, 3) float array
+        The lower spine (the mean of the captured joints from the pelvis up to the chest).
+    chest : (F, 3, 3) float array
+        The captured joint the arms branch from.
+    clavicles : (F, 2, 3, 3) float array
+        The (left, right) clavicle joints (the chest where the skeleton has none).
+    head : (F, 3, 3) float array
+        The captured head joint; its up axis points from the base of the neck to the head centre.
+    limbs : (F, 2, 3, 3) float array
+        Unit directions, world frame, of the (upper arm, forearm, hand) bones of the (left, right)
+        arm, as captured (the hand along the forearm where the skeleton has no hand bone).
+    arms : (F, 2, 3, 3, 3) float array
+        Orientations of the captured shoulder, elbow and wrist joints of the (left, right) arm, in
+        the neutral frames the pelvis's (an arm hanging straight with no twist is the model's arm at
+        zero angles): they carry the captured twist of each bone.
+    """
+
+    abdomen: FloatArray
+    chest: FloatArray
+    clavicles: FloatArray
+    head: FloatArray
+    limbs: FloatArray
+    arms: FloatArray
+
+    _ROTATIONS = ("abdomen", "chest", "clavicles", "head", "arms")
+
+    def check(self, n: int, name: str) -> None:
+        shapes = {
+            "abdomen": (n, 3, 3),
+            "chest": (n, 3, 3),
+            "clavicles": (n, 2, 3, 3),
+            "head": (n, 3, 3),
+            "limbs": (n, 2, 3, 3),
+            "arms": (n, 2, 3, 3, 3),
+        }
+        for what, shape in shapes.items():
+            arr = getattr(self, what)
+            if arr.shape != shape:
+                raise ValueError(f"motion {name!r}: upper.{what} must have shape {shape}, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"motion {name!r}: upper.{what} has non-finite values")
+
+    def take(self, idx: NDArray[np.intp] | slice) -> UpperBody:
+        """Frames ``idx`` (copies)."""
+        return UpperBody(*(np.array(getattr(self, k)[idx]) for k in self.__dataclass_fields__))
+
+    def rotated(self, Rz: FloatArray) -> UpperBody:
+        """Turned by the rotation ``Rz`` (3, 3)."""
+        return UpperBody(
+            abdomen=_rotate_frames(Rz, self.abdomen),
+            chest=_rotate_frames(Rz, self.chest),
+            clavicles=_rotate_frames(Rz, self.clavicles),
+            head=_rotate_frames(Rz, self.head),
+            limbs=_rotate_vectors(Rz, self.limbs),
+            arms=_rotate_frames(Rz, self.arms),
+        )
+
+    def combined(self, fn: Callable[..., FloatArray], *others: UpperBody) -> UpperBody:
+        """``fn`` applied to each array of this and ``others`` (an interpolation or a join over
+        frames), then the rotations re-orthonormalised and the directions re-normalised."""
+
+        def f(k: str) -> FloatArray:
+            return fn(getattr(self, k), *(getattr(o, k) for o in others))
+
+        return UpperBody(**{k: _orthonormalize(f(k)) for k in self._ROTATIONS}, limbs=_normalize(f("limbs")))
 
 
 @dataclass(frozen=True)
@@ -51,6 +145,8 @@ class BodyMotion:
         ``"clip"``: one vertical offset for the clip, so that jumps stay jumps (motion capture).
     source : str
         Where the motion came from (file names, generator and seed).
+    upper : UpperBody or None
+        The captured upper-body skeleton (motion capture); None for procedural motion.
     """
 
     name: str
@@ -63,6 +159,7 @@ class BodyMotion:
     leg_length: float
     grounded: str = "clip"
     source: str = ""
+    upper: UpperBody | None = None
 
     def __post_init__(self) -> None:
         n = self.angles.shape[0]
@@ -84,6 +181,8 @@ class BodyMotion:
             raise ValueError(f"motion {self.name!r}: fps and leg_length must be positive")
         if self.grounded not in ("frame", "clip"):
             raise ValueError(f"motion {self.name!r}: grounded must be 'frame' or 'clip', got {self.grounded!r}")
+        if self.upper is not None:
+            self.upper.check(n, self.name)
 
     @property
     def n_frames(self) -> int:
@@ -103,14 +202,18 @@ class BodyMotion:
         """Frames ``start:stop``."""
         if not 0 <= start < stop <= self.n_frames:
             raise ValueError(f"motion {self.name!r}: frames {start}:{stop} outside 0:{self.n_frames}")
-        s = slice(start, stop)
+        return self.take(np.arange(start, stop))
+
+    def take(self, idx: NDArray[np.intp]) -> BodyMotion:
+        """The frames ``idx`` (any indices, repeats allowed), as a new motion."""
         return replace(
             self,
-            angles=self.angles[s].copy(),
-            pelvis=self.pelvis[s].copy(),
-            pelvis_rot=self.pelvis_rot[s].copy(),
-            legs=self.legs[s].copy(),
-            wrists=self.wrists[s].copy(),
+            angles=self.angles[idx],
+            pelvis=self.pelvis[idx],
+            pelvis_rot=self.pelvis_rot[idx],
+            legs=self.legs[idx],
+            wrists=self.wrists[idx],
+            upper=None if self.upper is None else self.upper.take(idx),
         )
 
     def transformed(self, yaw: float, translation: FloatArray, about: FloatArray | None = None) -> BodyMotion:
@@ -125,6 +228,7 @@ class BodyMotion:
             pelvis=(self.pelvis - c) @ Rz.T + c + np.asarray(translation, dtype=np.float64),
             pelvis_rot=np.einsum("ij,fjk->fik", Rz, self.pelvis_rot),
             legs=np.einsum("ij,flbj->flbi", Rz, self.legs),
+            upper=None if self.upper is None else self.upper.rotated(Rz),
         )
 
 
@@ -165,6 +269,7 @@ def resample(motion: BodyMotion, fps: float) -> BodyMotion:
         pelvis_rot=_orthonormalize(lerp(motion.pelvis_rot)),
         legs=_normalize(lerp(motion.legs)),
         wrists=lerp(motion.wrists),
+        upper=None if motion.upper is None else motion.upper.combined(lerp),
     )
 
 
@@ -215,6 +320,11 @@ def concatenate(
         mid = a[k0:] * (1 - wa) + b[:n_b] * wa
         return np.concatenate([a[:k0], mid, b[n_b:]])
 
+    # a captured skeleton survives a join only where both sides have one
+    upper = None
+    if first.upper is not None and moved.upper is not None:
+        upper = first.upper.combined(join, moved.upper)
+
     return BodyMotion(
         name=name or f"{first.name}+{second.name}",
         fps=first.fps,
@@ -226,4 +336,5 @@ def concatenate(
         leg_length=first.leg_length,
         grounded=first.grounded if first.grounded == second.grounded else "clip",
         source=f"{first.source}; {second.source}" if first.source else second.source,
+        upper=upper,
     )

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 HIERARCHY = """HIERARCHY
 ROOT Hips
 {
@@ -183,3 +185,50 @@ RIGHT_ARM_FORWARD = frame(RightArm=(0.0, 0.0, -90.0))
 """The right arm raised straight forwards."""
 LEFT_ELBOW_BENT = frame(LeftForeArm=(0.0, 0.0, -90.0))
 """The left forearm pointing forwards, the upper arm hanging."""
+
+
+CAPTURE_FRAMES = [REST] * 6 + [frame(Spine=(0.0, 0.0, 40.0)), frame(LeftShoulder=(25.0, 0.0, 0.0))] + [REST] * 2
+"""Six neutral frames, then the chest bent 40 degrees forwards at the chest joint, then the left
+clavicle raised 25 degrees (a shrug), then two neutral frames."""
+
+
+def _rot(axis, degrees):
+    """Rotation about a world axis (independent of the code under test)."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_rotvec(np.deg2rad(degrees) * np.asarray(axis, dtype=float)).as_matrix()
+
+
+def capture_sample(tmp_path):
+    """The sample skeleton: six neutral frames, then the chest bent 40 degrees forwards at the
+    chest joint, then the left clavicle raised 25 degrees (a shrug), then neutral again."""
+    from services.motion.bvh import read_bvh
+    from services.motion.retarget import retarget
+
+    path = tmp_path / "capture.bvh"
+    path.write_text(simple_bvh(CAPTURE_FRAMES, frame_time=0.05))
+    return retarget(read_bvh(path), 20.0)
+
+
+def expected_capture_joints(shape):
+    """The sample's joints at ``shape``'s size, worked out by hand: (10, 8, 3) world metres.
+
+    The sample faces world -y (file +z), its left is +x; its hip-joint centre is 0.92 m up and its
+    hip-to-ankle length 0.87 m, so the actor's hip centre is at 0.92 * leg_length / 0.87.
+    """
+    fwd, left, up = np.array([0.0, -1.0, 0.0]), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+    hips = up * 0.92 * shape.leg_length / 0.87
+    drop = shape.shoulder_height - shape.neck_base
+    out = []
+    for k in range(10):
+        chest = _rot(left, 40.0) if k == 6 else np.eye(3)  # forwards: up turns towards -y
+        l_clav = _rot(-fwd, -25.0) @ chest if k == 7 else chest  # about forwards, left towards up
+        torso = hips + shape.pelvis_drop * up
+        neck = torso + shape.neck_base * chest @ up
+        joints = [torso, neck + shape.head_center * chest @ up]
+        for clav, sgn in ((l_clav, 1.0), (chest, -1.0)):
+            sh = neck + clav @ (sgn * shape.shoulder_half_width * left + drop * up)
+            el = sh + shape.upper_arm * clav @ -up
+            joints += [sh, el, el + shape.lower_arm * clav @ -up]
+        out.append(joints)
+    return np.asarray(out)

@@ -72,6 +72,31 @@ def test_model_angles_survive_a_round_trip_through_joint_positions(rng):
     np.testing.assert_allclose(arm_angles(R, J[:, 5], J[:, 6], J[:, 7], -1.0), P[:, 7:11], atol=1e-7)
 
 
+def test_the_captured_upper_body_is_the_pelvis_frame_when_neutral_and_turns_as_captured(tmp_path):
+    from scipy.spatial.transform import Rotation
+
+    frames = [REST] * 6 + [frame(Spine=(0.0, 0.0, 40.0)), frame(LeftShoulder=(25.0, 0.0, 0.0))]
+    path = tmp_path / "u.bvh"
+    path.write_text(simple_bvh(frames, frame_time=0.05))
+    m = retarget(read_bvh(path), fps=20.0)
+    u, Y = m.upper, m.pelvis_rot
+    # the file faces +z (world -y), its left is +x
+    np.testing.assert_allclose(Y[0], [[0.0, 1.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 1.0]], atol=1e-12)
+    for R in (u.abdomen, u.chest, u.head, u.clavicles[:, 0], u.clavicles[:, 1], u.arms[:, 0, 0], u.arms[:, 1, 2]):
+        np.testing.assert_allclose(R[:6], Y[:6], atol=1e-12)
+    np.testing.assert_allclose(u.limbs[:6, :, :2], np.tile([0.0, 0.0, -1.0], (6, 2, 2, 1)), atol=1e-12)
+    # the chest bent forwards at the chest joint: chest, head, clavicles and arms turn, the abdomen not
+    bend = Rotation.from_rotvec([np.deg2rad(40.0), 0.0, 0.0]).as_matrix()  # about the left (+x) axis
+    np.testing.assert_allclose(u.abdomen[6], Y[6], atol=1e-12)
+    for R in (u.chest[6], u.head[6], u.clavicles[6, 0], u.arms[6, 0, 1]):
+        np.testing.assert_allclose(R, bend @ Y[6], atol=1e-12)
+    # the left clavicle raised about the forward (-y) axis: only the left shoulder's chain turns
+    shrug = Rotation.from_rotvec([0.0, -np.deg2rad(25.0), 0.0]).as_matrix()
+    np.testing.assert_allclose(u.clavicles[7, 0], shrug @ Y[7], atol=1e-12)
+    np.testing.assert_allclose(u.clavicles[7, 1], Y[7], atol=1e-12)
+    np.testing.assert_allclose(u.limbs[7, 0, 0], shrug @ [0.0, 0.0, -1.0], atol=1e-12)
+
+
 def test_missing_joints_are_named():
     clip = MocapClip(
         "odd", "bvh", ("a", "b"), (-1, 0), np.zeros((2, 2, 3)), np.tile(np.eye(3), (2, 2, 1, 1)), 30.0, "m", "+z"

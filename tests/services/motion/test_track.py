@@ -40,6 +40,42 @@ def test_transformed_turns_everything_together():
     np.testing.assert_allclose(wrap_angle(t.heading - m.heading - np.pi / 2), 0.0, atol=1e-9)
 
 
+@pytest.fixture
+def captured(tmp_path):
+    from services.motion.bvh import read_bvh
+    from services.motion.retarget import retarget
+    from tests.services.motion.samples import LEFT_ARM_UP, REST, frame, simple_bvh
+
+    frames = [REST] * 4 + [LEFT_ARM_UP] * 4 + [frame(Spine=(0.0, 0.0, 30.0))] * 4
+    path = tmp_path / "c.bvh"
+    path.write_text(simple_bvh(frames, frame_time=0.05))
+    return retarget(read_bvh(path), fps=20.0)
+
+
+def test_the_captured_skeleton_travels_with_the_motion(captured):
+    m = captured
+    t = m.transformed(np.pi / 2, np.array([1.0, 2.0, 0.0]))
+    Rz = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(t.upper.chest, Rz @ m.upper.chest, atol=1e-12)
+    np.testing.assert_allclose(t.upper.arms[:, 1, 2], Rz @ m.upper.arms[:, 1, 2], atol=1e-12)
+    np.testing.assert_allclose(t.upper.limbs, m.upper.limbs @ Rz.T, atol=1e-12)
+    cut = m.frames(3, 9)
+    np.testing.assert_array_equal(cut.upper.head, m.upper.head[3:9])
+    held = m.take(np.array([0, 0, 11]))
+    np.testing.assert_array_equal(held.upper.limbs, m.upper.limbs[[0, 0, 11]])
+    r = resample(m, 30.0)
+    assert r.upper.chest.shape == (18, 3, 3)
+    np.testing.assert_allclose(
+        r.upper.clavicles @ np.swapaxes(r.upper.clavicles, -1, -2), np.broadcast_to(np.eye(3), (18, 2, 3, 3)), atol=1e-9
+    )
+    np.testing.assert_allclose(np.linalg.norm(r.upper.limbs, axis=-1), 1.0)
+    joined = concatenate(m, t, blend=0.2)
+    assert joined.upper.chest.shape[0] == joined.n_frames
+    np.testing.assert_array_equal(joined.upper.chest[:5], m.upper.chest[:5])
+    # joined with procedural motion (no captured skeleton) it has none
+    assert concatenate(m, procedural_motion(1.0, seed=0), blend=0.2).upper is None
+
+
 def test_a_motion_checks_its_arrays():
     m = procedural_motion(1.0, seed=0)
     with pytest.raises(ValueError, match="legs must have shape"):
