@@ -10,13 +10,28 @@ over the legs. Proportions (stature, shoulder width, limb lengths, girths) are d
 per actor, and clothing textures are plain, striped, checked or dotted, sometimes with the arms
 in the torso's colour (the hard case the paper names).
 
-Posing (:func:`pose_actor`) takes a :class:`~services.motion.track.BodyMotion`: the 13-DOF angles
-drive the upper body exactly (through :func:`services.body.model.segment_transforms` with the
-actor's own dimensions, :meth:`ActorShape.body_model`), the motion's pelvis and leg directions
-drive the legs, scaled to the actor's leg length, and the feet are put on the floor. The ground
-truth is therefore exact: the 8 joints of ``groundtruth.json`` are the actor's own torso centre,
-head centre and shoulder, elbow and wrist joint centres, and the 13-DOF angles with the root
-reproduce them through ``forward_kinematics(angles, root, body=shape.body_model())``.
+Posing (:func:`pose_actor`) takes a :class:`~services.motion.track.BodyMotion` and drives the upper
+body one of two ways (:data:`SKELETONS`):
+
+* ``"model"``: the 13-DOF angles drive the upper body exactly (through
+  :func:`services.body.model.segment_transforms` with the actor's own dimensions,
+  :meth:`ActorShape.body_model`): a rigid torso, shoulders fixed to it. The 8 joints of
+  ``groundtruth.json`` are the actor's own torso centre, head centre and shoulder, elbow and wrist
+  joint centres, and the angles with the root reproduce them exactly through
+  ``forward_kinematics(angles, root, body=shape.body_model())``.
+* ``"capture"`` (motion capture only): the captured skeleton drives it
+  (:class:`~services.motion.track.UpperBody`), at the actor's size: the abdomen and chest bend as
+  the captured spine does, the clavicles turn (shrug) as captured, the arms point as captured,
+  the head turns and nods with the captured head, nothing clamped to the model's limits. The actor's
+  bones (see :func:`capture_joints`) are the capture's joints with the actor's lengths, and the 8
+  ground-truth joints are those joints. The 13-DOF angles are then only the model's closest pose
+  (:func:`services.body.fit.fit_pose`), with its error per frame.
+
+Either way the motion's pelvis and leg directions drive the legs, scaled to the actor's leg
+length, and the feet are put on the floor. The mesh has two sets of skinning weights: the rigid
+torso's (``bones``, ``weights``) and the articulated one's (``capture_bones``,
+``capture_weights``), where the torso's share of each vertex is split between abdomen, chest and
+clavicle, so that the garment bends at the waist and the shoulders lift with the clavicles.
 """
 
 from __future__ import annotations
@@ -26,6 +41,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
+from services.body.fit import fit_pose
 from services.body.model import DEFAULT_BODY, BodyModel, joints_from_transforms, rot_y, segment_transforms, wrap_angle
 from services.motion.track import BodyMotion
 
@@ -48,8 +64,15 @@ BONES: tuple[str, ...] = (
     "r_thigh",
     "r_shin",
     "r_foot",
+    "spine",
+    "l_clavicle",
+    "r_clavicle",
 )
+"""Bones of the actor's skeleton. ``torso`` is the chest; ``spine`` (the abdomen) and the clavicles
+move apart from it only with a captured skeleton (with the model's they move with the chest)."""
 _B = {name: i for i, name in enumerate(BONES)}
+SKELETONS = ("model", "capture")
+_CAPTURE_SLOTS = 4
 _TILE = 256
 _ATLAS = 4 * _TILE
 _TILES = {"top": 0, "sleeve": 1, "trousers": 2, "skin": 3, "hair": 4, "shoes": 5, "face": 6}
@@ -322,6 +345,9 @@ class ActorMesh:
     texture : (1024, 1024, 3) uint8 array, RGB
     shoe : (V,) bool array
         Vertices of the shoes (for putting the feet on the floor).
+    capture_bones, capture_weights : (V, 4) int and float arrays
+        The skinning for a captured skeleton: the torso's share split between abdomen, chest and
+        clavicles (the same as ``bones``/``weights`` where the torso has no share).
     """
 
     vertices: FloatArray
@@ -333,6 +359,8 @@ class ActorMesh:
     bind_inverse: FloatArray
     texture: NDArray[np.uint8]
     shoe: NDArray[np.bool_]
+    capture_bones: IntArray
+    capture_weights: FloatArray
 
 
 class _Builder:
@@ -803,17 +831,63 @@ def build_mesh(shape: ActorShape, outfit: Outfit, seed: int = 0, detail: str = "
     put(_TILES["hair"], _plain_tile(outfit.hair, rng, 0.12))
     put(_TILES["shoes"], _plain_tile(outfit.shoes, rng, 0.05))
     put(_TILES["face"], _face_tile(outfit.skin, rng))
+    bones_all = np.concatenate(b.bones).astype(np.int32)
+    weights_all = np.concatenate(b.w)
+    capture_bones, capture_weights = _capture_weights(vertices - root, bones_all, weights_all, shape)
     return ActorMesh(
         vertices=vertices,
         normals=normals,
         uv=np.vstack(b.uv),
         faces=all_faces,
-        bones=np.concatenate(b.bones).astype(np.int32),
-        weights=np.concatenate(b.w),
+        bones=bones_all,
+        weights=weights_all,
         bind_inverse=np.linalg.inv(T),
         texture=tex,
         shoe=np.concatenate(b.shoe),
+        capture_bones=capture_bones,
+        capture_weights=capture_weights,
     )
+
+
+def _smooth(x: FloatArray) -> FloatArray:
+    x = np.clip(x, 0.0, 1.0)
+    out: FloatArray = x * x * (3 - 2 * x)
+    return out
+
+
+def _capture_weights(
+    local: FloatArray, bones: IntArray, weights: FloatArray, shape: ActorShape
+) -> tuple[IntArray, FloatArray]:
+    """Skinning for a captured skeleton: each vertex's torso weight split between abdomen, chest and clavicle.
+
+    Parameters
+    ----------
+    local : (V, 3) float array
+        Bind-pose vertices relative to the torso centre (the bind pose faces +x, left +y).
+
+    The chest's share rises smoothly over 16 cm about the torso centre's height (below it the
+    abdomen carries the torso); the clavicle's share of the chest rises from 6 to 15 cm off the
+    midline and over the 10 cm below the shoulder joints, on the vertex's side. The four largest
+    weights are kept (no vertex has more than four non-zero).
+    """
+    s = shape.scale
+    z, y = local[:, 2], local[:, 1]
+    chest = _smooth((z + 0.08 * s) / (0.16 * s))
+    clav = _smooth((np.abs(y) - 0.06 * s) / (0.09 * s)) * _smooth((z - (shape.shoulder_height - 0.14 * s)) / (0.1 * s))
+    side = np.where(y >= 0, _B["l_clavicle"], _B["r_clavicle"])
+    V = len(local)
+    dense = np.zeros((V, len(BONES)))
+    rows = np.arange(V)
+    for k in range(bones.shape[1]):
+        w, bk = weights[:, k], bones[:, k]
+        torso = bk == _B["torso"]
+        np.add.at(dense, (rows, np.where(torso, _B["spine"], bk)), np.where(torso, w * (1 - chest), w))
+        np.add.at(dense, (rows, np.full(V, _B["torso"])), np.where(torso, w * chest * (1 - clav), 0.0))
+        np.add.at(dense, (rows, side), np.where(torso, w * chest * clav, 0.0))
+    order = np.argsort(-dense, axis=1, kind="stable")[:, :_CAPTURE_SLOTS].astype(np.int32)
+    top = np.take_along_axis(dense, order, axis=1)
+    out: FloatArray = top / top.sum(axis=1, keepdims=True)
+    return order, out
 
 
 # -- posing -------------------------------------------------------------------------------------------
@@ -833,6 +907,11 @@ class ActorPose:
         The torso centre.
     joints : (F, 8, 3) float array, metres
         The 8 ground-truth locations (:data:`services.body.model.JOINT_NAMES`).
+    skeleton : str
+        What drove the upper body (:data:`SKELETONS`). With ``"capture"``, ``angles``, ``roots``
+        and ``segments`` are the model's closest pose to ``joints``, not exact.
+    fit_errors : (F,) float array, metres, or None
+        With ``"capture"``: ``d_x`` of Eq. 8 between the model pose's locations and ``joints``.
     """
 
     transforms: FloatArray
@@ -840,6 +919,8 @@ class ActorPose:
     angles: FloatArray
     roots: FloatArray
     joints: FloatArray
+    skeleton: str = "model"
+    fit_errors: FloatArray | None = None
 
 
 def _frame_from(z_dir: FloatArray, x_hint: FloatArray) -> FloatArray:
@@ -855,23 +936,49 @@ def _frame_from(z_dir: FloatArray, x_hint: FloatArray) -> FloatArray:
     return np.stack([x, y, z], axis=-1)
 
 
-def pose_actor(shape: ActorShape, motion: BodyMotion, ground: bool = True, mesh: ActorMesh | None = None) -> ActorPose:
+def pose_actor(
+    shape: ActorShape,
+    motion: BodyMotion,
+    ground: bool = True,
+    mesh: ActorMesh | None = None,
+    skeleton: str = "model",
+) -> ActorPose:
     """Pose an actor over a motion.
 
     The pelvis trajectory is scaled by the actor's leg length over the performer's; the upper
-    body follows the 13-DOF angles with the actor's dimensions; each leg bone takes the motion's
-    direction with the actor's length. With ``ground`` the whole body is then moved vertically so
-    that the shoes touch the floor: in every frame (``motion.grounded == "frame"``) or by one offset
-    for the clip, its 5th percentile (``"clip"``, so that jumps stay). ``mesh`` gives the shoe
-    vertices; without it the lowest of the ankles minus the ankle height is used.
+    body follows the 13-DOF angles with the actor's dimensions (``skeleton="model"``) or the
+    captured skeleton (``"capture"``, :func:`capture_joints`; it needs ``motion.upper``); each
+    leg bone takes the motion's direction with the actor's length. With ``ground`` the whole body
+    is then moved vertically so that the shoes touch the floor: in every frame
+    (``motion.grounded == "frame"``) or by one offset for the clip, its 5th percentile (``"clip"``,
+    so that jumps stay). ``mesh`` gives the shoe vertices; without it the lowest of the ankles minus
+    the ankle height is used.
+
+    Raises
+    ------
+    ValueError
+        For an unknown ``skeleton``, or ``"capture"`` for a motion without a captured skeleton.
     """
+    if skeleton not in SKELETONS:
+        raise ValueError(f"skeleton must be one of {SKELETONS}, got {skeleton!r}")
+    if skeleton == "capture" and motion.upper is None:
+        raise ValueError(f"motion {motion.name!r} has no captured skeleton (procedural motion): use skeleton='model'")
     n = motion.n_frames
     k = shape.leg_length / motion.leg_length
     pelvis = motion.pelvis * k
-    Rt_z = _torso_z(motion.angles)
-    root = pelvis + Rt_z * shape.pelvis_drop
     body = shape.body_model()
-    seg = segment_transforms(motion.angles, root, body)
+    fit_errors = None
+    if skeleton == "model":
+        Rt_z = _torso_z(motion.angles)
+        root = pelvis + Rt_z * shape.pelvis_drop
+        seg = segment_transforms(motion.angles, root, body)
+        angles = motion.angles.copy()
+    else:
+        cj = capture_joints(shape, motion, pelvis)
+        # the model's closest pose, for the angles file only: the mesh follows the capture
+        fit = fit_pose(cj.joints, body, motion.angles, cj.joints[:, 0])
+        angles, root, fit_errors = fit.poses, fit.roots, fit.errors
+        seg = segment_transforms(angles, root, body)
     T = np.zeros((n, len(BONES), 4, 4))
     T[:, :, 3, 3] = 1.0
     T[:, _B["pelvis"], :3, :3] = motion.pelvis_rot
@@ -891,6 +998,11 @@ def pose_actor(shape: ActorShape, motion: BodyMotion, ground: bool = True, mesh:
         hand[:, :3, 3] = fore[:, :3, 3] - fore[:, :3, 2] * shape.lower_arm
         hand[:, :3, :3] = fore[:, :3, :3] @ rot_y(-motion.wrists[:, k_w])
         T[:, _B[f"{side}_hand"]] = hand
+    # with the model's skeleton abdomen and clavicles are rigid with the chest
+    for name in ("spine", "l_clavicle", "r_clavicle"):
+        T[:, _B[name]] = T[:, _B["torso"]]
+    if skeleton == "capture":
+        _capture_bones(T, cj, shape)
     fwd = motion.pelvis_rot[:, :, 0]
     left = motion.pelvis_rot[:, :, 1]
     for k_l, (side, sgn) in enumerate((("l", 1.0), ("r", -1.0))):
@@ -908,7 +1020,6 @@ def pose_actor(shape: ActorShape, motion: BodyMotion, ground: bool = True, mesh:
         tilt = np.arcsin(np.clip(-foot_d[:, 2], -1.0, 1.0)) - 0.25
         T[:, _B[f"{side}_foot"], :3, :3] = Rf @ rot_y(tilt)
         T[:, _B[f"{side}_foot"], :3, 3] = ankle
-    angles = motion.angles.copy()
     if ground:
         if mesh is not None:
             lowest = _lowest_shoe(mesh, T)
@@ -920,9 +1031,133 @@ def pose_actor(shape: ActorShape, motion: BodyMotion, ground: bool = True, mesh:
         seg = seg.copy()
         seg[:, :, 2, 3] += dz[:, None]
         root = root + np.stack([np.zeros(n), np.zeros(n), dz], axis=1)
+    if skeleton == "model":
+        joints = joints_from_transforms(seg, body)
+    else:
+        joints = cj.joints.copy()
+        if ground:
+            joints[:, :, 2] += dz[:, None]
     angles[:, 0] = wrap_angle(angles[:, 0])
-    joints = joints_from_transforms(seg, body)
-    return ActorPose(transforms=T, segments=seg, angles=angles, roots=root, joints=joints)
+    return ActorPose(
+        transforms=T, segments=seg, angles=angles, roots=root, joints=joints, skeleton=skeleton, fit_errors=fit_errors
+    )
+
+
+@dataclass(frozen=True)
+class CapturedJoints:
+    """The actor's upper-body joints on a captured skeleton (:func:`capture_joints`), world frame, metres.
+
+    Attributes
+    ----------
+    joints : (F, 8, 3) float array
+        The 8 ground-truth locations (:data:`services.body.model.JOINT_NAMES`).
+    neck : (F, 3) float array
+        The base of the neck.
+    abdomen, chest, head : (F, 3, 3) float arrays
+    clavicles : (F, 2, 3, 3) float array
+        The captured frames (:class:`~services.motion.track.UpperBody`).
+    limbs : (F, 2, 3, 3) float array
+        Unit directions of (upper arm, forearm, hand), (left, right).
+    arms : (F, 2, 3, 3, 3) float array
+        The captured orientations of those bones.
+    """
+
+    joints: FloatArray
+    neck: FloatArray
+    abdomen: FloatArray
+    chest: FloatArray
+    clavicles: FloatArray
+    head: FloatArray
+    limbs: FloatArray
+    arms: FloatArray
+
+
+def capture_joints(shape: ActorShape, motion: BodyMotion, pelvis: FloatArray) -> CapturedJoints:
+    """The captured skeleton at the actor's size: the capture's joints, the actor's bone lengths.
+
+    With ``A, C, Cl, H`` the captured abdomen, chest, clavicle and head frames (columns forward,
+    left, up) and ``d`` the captured limb directions:
+
+    * torso (the model's torso centre) ``T = pelvis + pelvis_drop A_up``: on the captured lower spine;
+    * base of the neck ``N = T + neck_base C_up``;
+    * shoulders ``N + Cl (0, +-shoulder_half_width, shoulder_height - neck_base)``: where the
+      model puts them in the neutral pose, turned with the captured clavicle (a shrug lifts them);
+    * elbows ``shoulder + upper_arm d_upper``, wrists ``elbow + lower_arm d_fore``;
+    * head centre ``N + head_center H_up``.
+
+    These mean what the model's joints mean (:mod:`services.body.model`: the torso centre
+    ``pelvis_drop`` above the hips and ``neck_base`` below the neck, the head centre
+    ``head_center`` above the neck base), so that a neutral capture gives the model's layout.
+
+    Parameters
+    ----------
+    pelvis : (F, 3) float array, metres
+        The actor's hip-joint centre (the motion's, scaled to the actor).
+    """
+    u = motion.upper
+    if u is None:
+        raise ValueError(f"motion {motion.name!r} has no captured skeleton")
+    torso = pelvis + shape.pelvis_drop * u.abdomen[:, :, 2]
+    neck = torso + shape.neck_base * u.chest[:, :, 2]
+    drop = shape.shoulder_height - shape.neck_base
+    shoulders, elbows, wrists = [], [], []
+    for k, sgn in enumerate((1.0, -1.0)):
+        sh = neck + u.clavicles[:, k] @ np.array([0.0, sgn * shape.shoulder_half_width, drop])
+        el = sh + shape.upper_arm * u.limbs[:, k, 0]
+        shoulders.append(sh)
+        elbows.append(el)
+        wrists.append(el + shape.lower_arm * u.limbs[:, k, 1])
+    head = neck + shape.head_center * u.head[:, :, 2]
+    joints = np.stack([torso, head, shoulders[0], elbows[0], wrists[0], shoulders[1], elbows[1], wrists[1]], axis=1)
+    return CapturedJoints(joints, neck, u.abdomen, u.chest, u.clavicles, u.head, u.limbs, u.arms)
+
+
+def _aligning(a: FloatArray, b: FloatArray) -> FloatArray:
+    """The smallest rotations ``(F, 3, 3)`` turning unit vectors ``a`` into ``b`` (``(F, 3)`` each)."""
+    v = np.cross(a, b)
+    c = np.sum(a * b, axis=1)
+    K = np.zeros((len(a), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    opposite = c < -1.0 + 1e-9
+    out: FloatArray = np.eye(3) + K + (K @ K) / np.where(opposite, 1.0, 1.0 + c)[:, None, None]
+    if opposite.any():
+        # half a turn about any axis across a
+        ax = np.cross(a[opposite], np.array([1.0, 0.0, 0.0]))
+        weak = np.linalg.norm(ax, axis=1) < 1e-6
+        ax[weak] = np.cross(a[opposite][weak], np.array([0.0, 1.0, 0.0]))
+        ax /= np.linalg.norm(ax, axis=1, keepdims=True)
+        out[opposite] = 2 * np.einsum("fi,fj->fij", ax, ax) - np.eye(3)
+    return out
+
+
+def _capture_bones(T: FloatArray, cj: CapturedJoints, shape: ActorShape) -> None:
+    """Set the upper-body bones of ``T`` (in place) from the captured skeleton.
+
+    Torso, abdomen and clavicle bones pivot where their bind pose needs them to (the chest and the
+    abdomen about the torso centre, each clavicle about the base of the neck); each arm bone starts
+    at its captured joint with the captured joint's orientation, turned the least that puts it
+    along the captured bone (the joint's frame and its bone need not agree exactly after the
+    calibration).
+    """
+    nb = shape.neck_base
+    torso = cj.joints[:, 0]
+    T[:, _B["torso"], :3, :3] = cj.chest
+    T[:, _B["torso"], :3, 3] = torso
+    T[:, _B["spine"], :3, :3] = cj.abdomen
+    T[:, _B["spine"], :3, 3] = torso
+    T[:, _B["head"], :3, :3] = cj.head
+    T[:, _B["head"], :3, 3] = cj.neck
+    for k, side in enumerate("lr"):
+        cl = cj.clavicles[:, k]
+        T[:, _B[f"{side}_clavicle"], :3, :3] = cl
+        T[:, _B[f"{side}_clavicle"], :3, 3] = cj.neck - nb * cl[:, :, 2]
+        for b, name in enumerate((f"{side}_upper_arm", f"{side}_forearm", f"{side}_hand")):
+            R = cj.arms[:, k, b]
+            T[:, _B[name], :3, :3] = _aligning(R[:, :, 2], -cj.limbs[:, k, b]) @ R
+        T[:, _B[f"{side}_upper_arm"], :3, 3] = cj.joints[:, 2 + 3 * k]
+        T[:, _B[f"{side}_forearm"], :3, 3] = cj.joints[:, 3 + 3 * k]
+        T[:, _B[f"{side}_hand"], :3, 3] = cj.joints[:, 4 + 3 * k]
 
 
 def _torso_z(angles: FloatArray) -> FloatArray:
@@ -948,20 +1183,23 @@ def _lowest_shoe(mesh: ActorMesh, T: FloatArray) -> FloatArray:
     return out
 
 
-def skin(mesh: ActorMesh, transforms: FloatArray) -> tuple[FloatArray, FloatArray]:
+def skin(mesh: ActorMesh, transforms: FloatArray, capture: bool = False) -> tuple[FloatArray, FloatArray]:
     """Linear blend skinning of one frame.
 
     Parameters
     ----------
-    transforms : (15, 4, 4) float array
-        Bone-to-world transforms of the frame.
+    transforms : (18, 4, 4) float array
+        Bone-to-world transforms of the frame (:data:`BONES`).
+    capture : bool
+        Use the articulated torso's weights (a pose of a captured skeleton).
 
     Returns
     -------
     vertices, normals : (V, 3) float arrays, world frame
     """
+    bones, weights = (mesh.capture_bones, mesh.capture_weights) if capture else (mesh.bones, mesh.weights)
     M = transforms @ mesh.bind_inverse
-    Mv = np.einsum("vk,vkij->vij", mesh.weights, M[mesh.bones])
+    Mv = np.einsum("vk,vkij->vij", weights, M[bones])
     verts = np.einsum("vij,vj->vi", Mv[:, :3, :3], mesh.vertices) + Mv[:, :3, 3]
     nrm = np.einsum("vij,vj->vi", Mv[:, :3, :3], mesh.normals)
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-12)
