@@ -8,6 +8,15 @@ through :meth:`Camera.project` and z-buffered by :func:`services.render.raster.r
 (the triangles are a few pixels across, so their straight edges in the distorted image are exact
 to well below a pixel): value ``id + 1`` for each person of interest, 0 elsewhere.
 
+Shadows (:data:`SHADOWS`): ``"contact"`` darkens the floor softly under each person's pelvis
+(the earlier scenes); ``"cast"`` casts the sun's shadow: every person's mesh (background people's
+too) is projected onto the floor along the sun's direction, the projected triangles are
+rasterised in each camera (the same 3D shadow in every view), and the sun's light is removed there
+(the ambient and lamp light remain); its edge is softened by one pixel. The lamp's own shadow is
+left to the soft contact darkening, applied then to the lamp's light only. With either, masks
+count background people as occluders: a person of interest hidden behind one is not in the mask
+where it hides them.
+
 Pixel conventions: OpenCV puts pixel centres at integer ``(u, v)``, OpenGL at half-integers,
 hence the principal point ``(cx + 0.5, cy + 0.5)`` given to pyrender's intrinsics camera (whose
 projection matrix already accounts for OpenGL counting rows from the bottom).
@@ -39,6 +48,8 @@ from services.scene.background import Environment, Lighting, Panel
 
 FloatArray = NDArray[np.float64]
 Image = NDArray[np.uint8]
+
+SHADOWS = ("contact", "cast")
 
 _MSAA_SAMPLES = 0
 """Samples of pyrender's offscreen framebuffer. pyrender hard-codes 4x multisampling, which costs
@@ -133,21 +144,28 @@ def _material(texture_rgb: Image, roughness: float = 0.85) -> pyrender.MetallicR
 
 
 class _ActorNode:
-    def __init__(self, actor: Actor, pose: ActorPose) -> None:
+    def __init__(self, actor: Actor, pose: ActorPose, visible: NDArray[np.bool_] | None = None) -> None:
         self.actor = actor
         self.pose = pose
+        self.visible = visible
         self.material = _material(actor.mesh.texture, 0.9)
         self.node: pyrender.Node | None = None
         self._cache: tuple[int, FloatArray, FloatArray] | None = None
 
     def _skinned(self, frame: int) -> tuple[FloatArray, FloatArray]:
         if self._cache is None or self._cache[0] != frame:
-            v, n = skin(self.actor.mesh, self.pose.transforms[frame])
+            v, n = skin(self.actor.mesh, self.pose.transforms[frame], capture=self.pose.skeleton == "capture")
             self._cache = (frame, v, n)
         return self._cache[1], self._cache[2]
 
     def vertices(self, frame: int) -> FloatArray:
         return self._skinned(frame)[0]
+
+    def present(self, frame: int) -> bool:
+        """Whether the person is in the scene in frame ``frame``."""
+        if frame >= self.pose.transforms.shape[0]:
+            return False
+        return self.visible is None or bool(self.visible[frame])
 
     def mesh(self, frame: int) -> pyrender.Mesh:
         v, n = self._skinned(frame)
@@ -404,6 +422,18 @@ class EnvironmentView:
             return None
         return (slice(r0, r1), slice(c0, c1))
 
+    def _contact(self, shade: NDArray[np.float32], shadows: list[FloatArray]) -> None:
+        """Darken ``shade`` (in place) softly on the floor about each of the points ``shadows`` (x, y)."""
+        for xy in shadows:
+            found = self._window(xy, 0.8)
+            if found is None:
+                continue
+            box = found
+            P = self.points32[box]
+            r2 = (P[..., 0] - np.float32(xy[0])) ** 2 + (P[..., 1] - np.float32(xy[1])) ** 2
+            dark = np.float32(1.0) - np.float32(0.55) * np.exp(-r2 / np.float32(2 * 0.22**2))
+            shade[box] = np.where(self.floor_mask[box], shade[box] * dark, shade[box])
+
     def _paint(
         self,
         albedo: NDArray[np.float32],
@@ -420,12 +450,20 @@ class EnvironmentView:
         albedo[box][m] = patch[m]
 
     def image(
-        self, t: float, lighting: Lighting, shadows: list[FloatArray], linear_cache: dict[int, NDArray[np.float32]]
+        self,
+        t: float,
+        lighting: Lighting,
+        shadows: list[FloatArray],
+        linear_cache: dict[int, NDArray[np.float32]],
+        sun_shadow: NDArray[np.float32] | None = None,
     ) -> NDArray[np.float32]:
         """Linear RGB ``(H, W, 3)`` of the environment at time ``t``.
 
         ``shadows`` are floor points (x, y) under people, darkened softly; ``linear_cache`` holds the
-        linearised source frames of this time step (shared by the cameras).
+        linearised source frames of this time step (shared by the cameras). ``sun_shadow``
+        ``(H, W)`` in [0, 1] is the floor's cast shadow: the sun's light is scaled by
+        ``1 - sun_shadow`` on the floor, and the soft darkening under people then dims the lamp's
+        light only.
         """
         albedo = self.static_albedo.copy()
         for p, mask, box in self.panels:
@@ -462,20 +500,37 @@ class EnvironmentView:
         dist2 = np.maximum(np.einsum("hwc,hwc->hw", to_lamp, to_lamp), np.float32(0.05))
         cos_lamp = np.maximum(np.einsum("hwc,hwc->hw", normals, to_lamp), 0.0) / np.sqrt(dist2)
         k = np.float32(0.96 / np.pi)
-        shade = cos_sun * np.float32(k * lighting.sun(t)) + cos_lamp / dist2 * np.float32(k * lighting.lamp(t))
-        for xy in shadows:
-            found = self._window(xy, 0.8)
-            if found is None:
-                continue
-            box = found
-            P = self.points32[box]
-            r2 = (P[..., 0] - np.float32(xy[0])) ** 2 + (P[..., 1] - np.float32(xy[1])) ** 2
-            dark = np.float32(1.0) - np.float32(0.55) * np.exp(-r2 / np.float32(2 * 0.22**2))
-            shade[box] = np.where(self.floor_mask[box], shade[box] * dark, shade[box])
+        if sun_shadow is None:
+            shade = cos_sun * np.float32(k * lighting.sun(t)) + cos_lamp / dist2 * np.float32(k * lighting.lamp(t))
+            self._contact(shade, shadows)
+        else:
+            lit = np.where(self.floor_mask, np.float32(1.0) - sun_shadow, np.float32(1.0))
+            lamp = cos_lamp / dist2 * np.float32(k * lighting.lamp(t))
+            self._contact(lamp, shadows)
+            shade = cos_sun * np.float32(k * lighting.sun(t)) * lit + lamp
         shade += np.float32(lighting.ambient(t))
         out = albedo * shade[..., None]
         out[self.sky] = albedo[self.sky] * np.float32(0.6 + 0.4 * lighting.sun(t) / max(lighting.sun(0.0), 1e-6))
         return out
+
+
+def _rasterize_meshes(
+    cam: Camera, vertices: list[FloatArray], faces: list[NDArray[np.int32]], labels: list[int]
+) -> NDArray[np.uint8]:
+    """Meshes (world-frame vertices, faces, one label each) projected through ``cam`` and z-buffered:
+    ``(H, W)`` uint8 labels, 0 where none is seen."""
+    uvs, depths, all_faces, face_labels = [], [], [], []
+    base = 0
+    for v, f, lab in zip(vertices, faces, labels, strict=True):
+        uvs.append(cam.project(v))
+        depths.append(cam.depth(v))
+        all_faces.append(f + base)
+        face_labels.append(np.full(len(f), lab, dtype=np.uint8))
+        base += len(v)
+    out, _ = rasterize(
+        np.vstack(uvs), np.concatenate(depths), np.vstack(all_faces), np.concatenate(face_labels), cam.width, cam.height
+    )
+    return out
 
 
 class SceneRenderer:
@@ -491,8 +546,12 @@ class SceneRenderer:
     environment : Environment
     people : list of (Actor, ActorPose)
         People of interest: in the masks with value ``index + 1``.
-    extras : list of (Actor, ActorPose)
-        Background people (distractors): rendered, not in the masks.
+    extras : list of (Actor, ActorPose) or (Actor, ActorPose, visible)
+        Background people (distractors): rendered, not in the masks, hiding people of interest
+        in them where they pass in front; ``visible`` (F,) bool says in which frames one is in
+        the scene (all by default).
+    shadows : str
+        ``"contact"`` or ``"cast"`` (:data:`SHADOWS`).
     """
 
     def __init__(
@@ -500,8 +559,12 @@ class SceneRenderer:
         rig: Rig,
         environment: Environment,
         people: list[tuple[Actor, ActorPose]],
-        extras: list[tuple[Actor, ActorPose]] | None = None,
+        extras: list[tuple[Actor, ActorPose]] | list[tuple[Actor, ActorPose, NDArray[np.bool_]]] | None = None,
+        shadows: str = "contact",
     ) -> None:
+        if shadows not in SHADOWS:
+            raise ValueError(f"shadows must be one of {SHADOWS}, got {shadows!r}")
+        self.shadows = shadows
         self.rig = rig
         self.env = environment
         self.views = virtual_views(rig)
@@ -523,7 +586,7 @@ class SceneRenderer:
         self.lamp = pyrender.PointLight(color=[1.0, 1.0, 1.0], intensity=L.lamp(0.0))
         self.lamp_node = self.scene.add(self.lamp, pose=np.eye(4))
         self.people = [_ActorNode(a, p) for a, p in people]
-        self.extras = [_ActorNode(a, p) for a, p in (extras or [])]
+        self.extras = [_ActorNode(*e) for e in (extras or [])]
 
     def _update(self, frame: int, t: float, with_people: bool) -> list[FloatArray]:
         feet = []
@@ -531,7 +594,7 @@ class SceneRenderer:
             if an.node is not None:
                 self.scene.remove_node(an.node)
             an.node = None
-            if (with_people or an in self.extras) and frame < an.pose.transforms.shape[0]:
+            if (with_people or an in self.extras) and an.present(frame):
                 an.node = self.scene.add(an.mesh(frame))
                 feet.append(an.pose.transforms[frame, 0, :2, 3])
         L = self.env.lighting
@@ -556,8 +619,10 @@ class SceneRenderer:
         feet = self._update(frame, t, with_people)
         cache: dict[int, NDArray[np.float32]] = {}
         out = []
+        casters = self._present(frame, with_people) if self.shadows == "cast" else []
         for cam, view, node, ev in zip(self.rig.cameras, self.views, self.cam_nodes, self.env_views, strict=True):
-            background = ev.image(t, self.env.lighting, feet, cache)
+            sun_shadow = self._sun_shadow(frame, cam, casters) if self.shadows == "cast" else None
+            background = ev.image(t, self.env.lighting, feet, cache, sun_shadow)
             lab = np.zeros((cam.height, cam.width), dtype=np.uint8)
             if feet:
                 fg = self._foreground(node, view)
@@ -587,27 +652,40 @@ class SceneRenderer:
         self._update(frame, 0.0, True)
         return self._foreground(self.cam_nodes[camera], self.views[camera])
 
+    def _present(self, frame: int, with_people: bool) -> list[_ActorNode]:
+        """The people in frame ``frame``: people of interest (unless ``with_people`` is false), then the others."""
+        return [an for an in (self.people if with_people else []) + self.extras if an.present(frame)]
+
+    def _sun_shadow(self, frame: int, cam: Camera, casters: list[_ActorNode]) -> NDArray[np.float32]:
+        """The floor's cast shadow in one camera, ``(H, W)`` float32 in [0, 1]: the casters' meshes
+        projected onto the floor along the sun's direction, rasterised through the camera, edges
+        softened by one pixel."""
+        d = self.env.lighting.sun_direction / np.linalg.norm(self.env.lighting.sun_direction)
+        if not casters or d[2] > -1e-6:
+            return np.zeros((cam.height, cam.width), dtype=np.float32)
+        floor = []
+        for an in casters:
+            v = an.vertices(frame)
+            floor.append(v - (v[:, 2] / d[2])[:, None] * d[None, :])
+        mask = _rasterize_meshes(cam, floor, [an.actor.mesh.faces for an in casters], [1] * len(casters))
+        out: NDArray[np.float32] = np.asarray(cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.0), dtype=np.float32)
+        return out
+
     def _labels(self, frame: int, cam: Camera) -> NDArray[np.uint8]:
         """Person labels: the people's meshes projected through the camera (with its distortion) and
         z-buffered by the numba rasteriser; triangles are a few pixels, so straight edges in the
-        distorted image are exact to well below a pixel."""
-        uvs, depths, faces, labels = [], [], [], []
-        base = 0
-        for k, an in enumerate(self.people):
-            if frame >= an.pose.transforms.shape[0]:
-                continue
-            v = an.vertices(frame)
-            uvs.append(cam.project(v))
-            depths.append(cam.depth(v))
-            faces.append(an.actor.mesh.faces + base)
-            labels.append(np.full(len(an.actor.mesh.faces), k + 1, dtype=np.uint8))
-            base += len(v)
-        if not uvs:
+        distorted image are exact to well below a pixel. Background people are drawn as label 0, so
+        they hide whoever is behind them."""
+        people = [(k + 1, an) for k, an in enumerate(self.people) if an.present(frame)]
+        if not people:
             return np.zeros((cam.height, cam.width), dtype=np.uint8)
-        lab, _ = rasterize(
-            np.vstack(uvs), np.concatenate(depths), np.vstack(faces), np.concatenate(labels), cam.width, cam.height
+        drawn = people + [(0, an) for an in self.extras if an.present(frame)]
+        return _rasterize_meshes(
+            cam,
+            [an.vertices(frame) for _, an in drawn],
+            [an.actor.mesh.faces for _, an in drawn],
+            [k for k, _ in drawn],
         )
-        return lab
 
     def close(self) -> None:
         self.renderer.delete()

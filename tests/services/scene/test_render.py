@@ -23,6 +23,8 @@ def _marker(points, radius=0.07):
         bind_inverse=np.tile(np.eye(4), (n_b, 1, 1)),
         texture=np.full((8, 8, 3), 255, dtype=np.uint8),
         shoe=np.zeros(len(v), dtype=bool),
+        capture_bones=np.zeros((len(v), 4), dtype=np.int32),
+        capture_weights=np.tile([1.0, 0.0, 0.0, 0.0], (len(v), 1)),
     )
     F = len(points)
     T = np.tile(np.eye(4), (F, n_b, 1, 1))
@@ -97,3 +99,77 @@ def test_sensor_model_is_deterministic_and_adds_noise():
     assert a[20:28, 28:36].std() > 0.5
     c = apply_sensor(img, sensor, 0.5, np.random.default_rng(10))
     assert not np.array_equal(a, c)
+
+
+def _lit_environment(sun_direction):
+    """A scene with a known sun (intensity 3), ambient 0.3 and the lamp off."""
+    from services.scene.background import Lighting
+
+    env = build_environment(np.random.default_rng(2), Library(), 1.0, train=False)
+    env.lighting = Lighting(
+        sun_direction=np.asarray(sun_direction, dtype=float),
+        sun=lambda t: 3.0,
+        ambient=lambda t: 0.3,
+        lamp_position=lambda t: np.array([0.0, 3.0, 2.8]),
+        lamp=lambda t: 0.0,
+        lamp_colour=(1.0, 1.0, 1.0),
+    )
+    return env
+
+
+def _grey(img, uv):
+    c, r = np.round(uv).astype(int)
+    return float(img[r - 1 : r + 2, c - 1 : c + 2].astype(float).mean())
+
+
+@pytest.mark.parametrize("shadows", ["cast", "contact"])
+def test_the_sun_casts_the_shadow_where_the_light_geometry_says(rig, shadows):
+    # the sun 45 degrees up in the +x direction: a ball 1 m up throws its shadow 1 m towards -x
+    d = np.array([-1.0, 0.0, -1.0]) / np.sqrt(2.0)
+    ball = np.array([0.2, -0.1, 1.0])
+    shadow = ball - ball[2] / d[2] * d
+    below = ball * [1.0, 1.0, 0.0]
+    np.testing.assert_allclose(shadow, [-0.8, -0.1, 0.0])
+    renderer = SceneRenderer(rig, _lit_environment(d), [_marker([ball], radius=0.15)], shadows=shadows)
+    try:
+        lit = renderer.render(0, 0.0)
+        empty = renderer.render(0, 0.0, with_people=False)
+    finally:
+        renderer.close()
+    seen = 0
+    for cam, (img, _), (bg, _) in zip(rig.cameras, lit, empty, strict=True):
+        at_shadow = _grey(img, cam.project(shadow)[0]) / _grey(bg, cam.project(shadow)[0])
+        at_below = _grey(img, cam.project(below)[0]) / _grey(bg, cam.project(below)[0])
+        far = cam.project(shadow + np.array([0.0, 0.6, 0.0]))[0]
+        if shadows == "cast":
+            # direct sun gone, ambient left: (0.3 / (0.3 + 3 * 0.96 / pi * cos 45)) ** (1 / 2.2) = 0.59
+            assert at_shadow == pytest.approx(0.59, abs=0.04), cam.name
+            assert at_below == pytest.approx(1.0, abs=0.02), cam.name
+        else:
+            # the sun's light dimmed by 0.55 under the ball: (0.3 + 0.45 * 0.648) / 0.948 = 0.62, 0.81 in sRGB
+            assert at_shadow == pytest.approx(1.0, abs=0.02), cam.name
+            assert at_below == pytest.approx(0.81, abs=0.03), cam.name
+        assert _grey(img, far) == pytest.approx(_grey(bg, far), abs=1.0), cam.name
+        seen += 1
+    assert seen == 3
+
+
+def test_a_walker_in_front_hides_the_person_in_that_view_only(rig):
+    person = np.array([0.0, 0.0, 1.0])
+    cam1 = rig.cameras[1]
+    walker = cam1.center + 0.6 * (person - cam1.center)
+    views = []
+    for extras in ([], [_marker([walker], radius=0.2)]):
+        env = build_environment(np.random.default_rng(1), Library(), 1.0, train=False)
+        renderer = SceneRenderer(rig, env, [_marker([person], radius=0.15)], extras)
+        try:
+            views.append([lab for _, lab in renderer.render(0, 0.0)])
+        finally:
+            renderer.close()
+    masks, hidden = views
+    assert all(m.sum() > 300 for m in masks)
+    assert hidden[1].sum() < 0.05 * masks[1].sum()
+    np.testing.assert_array_equal(hidden[0], masks[0])
+    np.testing.assert_array_equal(hidden[2], masks[2])
+    # the walker itself is never in a mask
+    assert set(np.unique(hidden[1])) <= {0, 1}
