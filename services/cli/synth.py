@@ -39,6 +39,15 @@ def register(sub: Any) -> None:
         metavar="DIR",
         help="real data folder (default: $POSETRELLIS_DATA, else ../shared/data beside the repo)",
     )
+    p.add_argument(
+        "--kind",
+        metavar="KIND",
+        help=(
+            "capture (the default for station12, train and --mocap: the captured skeleton drives the actors "
+            "and is the ground truth, cast shadows, walkers crossing in front of people) or model (the earlier "
+            "scenes: the 13-DOF model drives the actors, contact shadows; smoke's default)"
+        ),
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(handler=_synth)
 
@@ -52,10 +61,12 @@ def _synth(args: argparse.Namespace) -> int:
     import signal
 
     from services.io.calibration import read_calibration
-    from services.scene.synth import PRESETS, SynthOptions, plan_sequences, resolve_data_dir, write_sequences
+    from services.scene.synth import KINDS, PRESETS, SynthOptions, plan_sequences, resolve_data_dir, write_sequences
 
     if args.preset not in PRESETS:
         raise CliError(f"unknown preset {args.preset!r}; presets are {', '.join(PRESETS)}")
+    if args.kind is not None and args.kind not in KINDS:
+        raise CliError(f"unknown --kind {args.kind!r}; kinds are {', '.join(KINDS)}")
     rig = None
     if args.rig:
         if not Path(args.rig).is_file():
@@ -73,6 +84,7 @@ def _synth(args: argparse.Namespace) -> int:
         people=args.people,
         data_dir=resolve_data_dir(args.data),
         empty_frames=args.empty_frames,
+        kind=args.kind,
     )
     plans = plan_sequences(options)
     signal.signal(signal.SIGTERM, _terminate)

@@ -14,6 +14,18 @@ Each sequence gets its own random actor(s), environment, sensors and background 
 drawn from one seed derived from the preset's seed and the sequence's index, so a preset and a
 seed always give the same sequences.
 
+Two kinds of scene (:data:`KINDS`, recorded in ``synth.json``):
+
+* ``capture`` (the default for motion capture: ``station12``, ``train``, ``--mocap``): the
+  captured skeleton drives each actor's whole upper body (spine, clavicles, arms, head as
+  captured; :func:`services.scene.actor.capture_joints`) and the ground truth is its joints;
+  ``groundtruth_angles.json`` holds the model's closest poses and their errors; the sun casts
+  shadows on the floor; and some background people (:func:`crossing_walkers`) walk between a
+  camera and a person of interest, hiding them in that view.
+* ``model`` (the earlier scenes, and ``smoke``, whose motion is procedural): the 13-DOF angles
+  drive the upper body exactly, soft contact shadows, background people only beyond the cameras.
+  The same preset and seed give the earlier scenes byte for byte.
+
 Sequences are written in the format of :mod:`services.io.sequence` plus ``groundtruth_angles.json``
 (the true 13-DOF angles and roots, and each person's body dimensions) and ``synth.json`` (how the
 sequence was made). Every sequence is written into a temporary sibling folder and renamed when
@@ -29,7 +41,7 @@ import shutil
 import tempfile
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -51,6 +63,7 @@ from services.motion.track import BodyMotion, concatenate
 FloatArray = NDArray[np.float64]
 
 PRESETS: tuple[str, ...] = ("smoke", "station12", "train")
+KINDS: tuple[str, ...] = ("capture", "model")
 SPLIT_FILE = Path(__file__).resolve().parents[1] / "motion" / "split.json"
 DEFAULT_FPS = 20.0
 AREA_RADIUS = 1.5
@@ -147,7 +160,11 @@ class SynthOptions:
     empty_frames : int
         Empty-scene frames per camera written to ``background/``.
     distractors : tuple of int
-        Range (low, high inclusive) of the number of background people per sequence.
+        Range (low, high inclusive) of the number of background people per sequence (beyond the
+        cameras; crossing walkers come on top in ``capture`` scenes).
+    kind : str or None
+        ``"capture"`` or ``"model"`` (:data:`KINDS`); None: ``model`` for ``smoke`` (procedural
+        motion), else ``capture``.
     """
 
     preset: str = "smoke"
@@ -159,6 +176,7 @@ class SynthOptions:
     data_dir: Path | None = None
     empty_frames: int = 0
     distractors: tuple[int, int] = (1, 3)
+    kind: str | None = None
 
     def __post_init__(self) -> None:
         if self.preset not in PRESETS:
@@ -171,6 +189,20 @@ class SynthOptions:
             raise ValueError(f"--empty-frames must not be negative, got {self.empty_frames}")
         if self.seed < 0:
             raise ValueError(f"--seed must not be negative, got {self.seed}")
+        if self.kind is not None and self.kind not in KINDS:
+            raise ValueError(f"--kind must be one of {', '.join(KINDS)}, got {self.kind!r}")
+        if self.kind == "capture" and self.preset == "smoke" and self.mocap_dir is None:
+            raise ValueError(
+                "--kind capture needs motion capture, and smoke's motion is procedural: "
+                "use station12, train or --mocap DIR (or --kind model)"
+            )
+
+    @property
+    def scene_kind(self) -> str:
+        """The kind of scene to make (``kind``, or the preset's default)."""
+        if self.kind is not None:
+            return self.kind
+        return "model" if self.preset == "smoke" and self.mocap_dir is None else "capture"
 
     @property
     def fps(self) -> float:
@@ -267,16 +299,7 @@ def _fit_length(m: BodyMotion, n: int) -> BodyMotion:
     """Exactly ``n`` frames: cut, or hold the last frame."""
     if m.n_frames >= n:
         return m.frames(0, n)
-    pad = n - m.n_frames
-    idx = np.concatenate([np.arange(m.n_frames), np.full(pad, m.n_frames - 1)])
-    return replace(
-        m,
-        angles=m.angles[idx],
-        pelvis=m.pelvis[idx],
-        pelvis_rot=m.pelvis_rot[idx],
-        legs=m.legs[idx],
-        wrists=m.wrists[idx],
-    )
+    return m.take(np.concatenate([np.arange(m.n_frames), np.full(n - m.n_frames, m.n_frames - 1)]))
 
 
 def place_people(motions: list[BodyMotion], rng: np.random.Generator, n: int) -> list[BodyMotion]:
@@ -476,6 +499,20 @@ ANGLES_ABOUT = (
     "BodyModel(**body)) reproduces groundtruth.json. The actor's other features (spine and pelvis, "
     "legs, hands, clothing) are not part of the model."
 )
+ANGLES_ABOUT_CAPTURE = (
+    "The 13-DOF model pose closest to each person's true joints: 'angles' in the order of 'pose_names' "
+    "(radians; the model of services.body.model, within its joint limits, torso_phi wrapped to "
+    "[-pi, pi)), 'root' the model's torso centre (metres, world frame), fitted by least squares to "
+    "groundtruth.json with the actor's dimensions ('body', the fields of services.body.model.BodyModel). "
+    "An approximation: the actor's upper body is driven by the captured skeleton (bending spine, "
+    "clavicles, arms and head as captured), which the model cannot always follow; 'fit_error_m' is "
+    "d_x of Eq. 8 between forward_kinematics(angles, root, BodyModel(**body)) and groundtruth.json, "
+    "and each person's 'fit_error_cm' summarises it."
+)
+CROSSINGS = (0.4, 0.7)
+"""A crossing walker passes this fraction of the way (range) from the camera to the person."""
+CROSSING_CLEARANCE = 0.8
+"""Metres a crossing walker keeps from every person of interest (pelvis to pelvis) at all times."""
 
 
 def _write_png(path: Path, img: NDArray[Any], params: list[int] | None = None, ext: str = ".png") -> None:
@@ -483,6 +520,121 @@ def _write_png(path: Path, img: NDArray[Any], params: list[int] | None = None, e
     if not ok:
         raise ValueError(f"could not encode {path}")
     path.write_bytes(buf.tobytes())
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """A background person walking between a camera and a person of interest.
+
+    Attributes
+    ----------
+    camera : int
+        Index of the camera in the rig.
+    person : int
+        The person of interest passed in front of.
+    frame : int
+        When the walker is on the line of sight.
+    fraction : float
+        Where on it, from the camera (0) to the person (1).
+    visible : (F,) bool array
+        The frames in which the walker is in the scene (inside the backdrop ring).
+    """
+
+    camera: int
+    person: int
+    frame: int
+    fraction: float
+    visible: NDArray[np.bool_]
+
+    def to_dict(self, rig: Rig) -> dict[str, Any]:
+        return {
+            "camera": rig.cameras[self.camera].name,
+            "person": self.person,
+            "frame": self.frame,
+            "fraction": round(self.fraction, 3),
+        }
+
+
+def crossing_walkers(
+    rng: np.random.Generator,
+    rig: Rig,
+    people: list[FloatArray],
+    fps: float,
+    seed: int,
+    ring: float,
+    count: int,
+) -> list[tuple[Any, Any, Crossing]]:
+    """Background people who walk straight across a camera's line of sight to a person of interest.
+
+    For each of ``count`` walkers a camera, a person, a frame (within the middle 80 % of the
+    sequence) and a point :data:`CROSSINGS` of the way from the camera to the person (on the floor)
+    are drawn, and a straight walk across that line of sight (within 23 degrees of square to it)
+    that passes the point at that frame; a walk coming nearer than :data:`CROSSING_CLEARANCE` to
+    any person of interest at any time is drawn again (up to 12 tries, then that walker is left
+    out). The walker is in the scene while it is inside ``ring`` metres of the centre.
+
+    Parameters
+    ----------
+    people : list of (F, 2) float arrays
+        Each person of interest's hip-joint centre on the floor per frame, metres.
+    ring : float, metres
+        Radius inside which the walkers are in the scene (inside the backdrop panels).
+
+    Returns
+    -------
+    list of (Actor, ActorPose, Crossing)
+    """
+    from services.scene.actor import pose_actor, random_actor
+
+    n = min(len(p) for p in people)
+    out = []
+    for c in range(count):
+        actor = random_actor(_seed(seed, 95, c), detail="low")
+        for attempt in range(12):
+            k = int(rng.integers(len(rig)))
+            j = int(rng.integers(len(people)))
+            frame = int(rng.integers(int(0.1 * n), max(int(0.9 * n), int(0.1 * n) + 1)))
+            lam = float(rng.uniform(*CROSSINGS))
+            cam_xy = rig.cameras[k].center[:2]
+            person = people[j][frame]
+            point = cam_xy + lam * (person - cam_xy)
+            sight = (person - cam_xy) / max(float(np.linalg.norm(person - cam_xy)), 1e-9)
+            across = np.array([-sight[1], sight[0]]) * (1.0 if rng.random() < 0.5 else -1.0)
+            heading = float(np.arctan2(across[1], across[0]) + rng.uniform(-0.4, 0.4))
+            motion = procedural_motion(
+                n / fps + 0.1,
+                fps,
+                seed=_seed(seed, 96, c, attempt),
+                actions=("walk",),
+                steer=False,
+                start=np.zeros(2),
+                heading=heading,
+                name=f"crossing{c}",
+            )
+            # the pose scales the pelvis path by the actor's leg length: move the motion so that the
+            # posed walker is on the line of sight at the frame
+            scale = actor.shape.leg_length / motion.leg_length
+            shift = point / scale - motion.pelvis[frame, :2]
+            motion = motion.transformed(0.0, np.array([shift[0], shift[1], 0.0]))
+            pose = pose_actor(actor.shape, motion, mesh=actor.mesh)
+            xy = pose.transforms[:n, 0, :2, 3]
+            if min(float(np.linalg.norm(xy - p[:n], axis=1).min()) for p in people) < CROSSING_CLEARANCE:
+                continue
+            visible = np.linalg.norm(pose.transforms[:, 0, :2, 3], axis=1) < ring
+            out.append((actor, pose, Crossing(k, j, frame, lam, visible)))
+            break
+    return out
+
+
+def _ring_radius(env: Any) -> float:
+    """The nearest distance of the backdrop panels from the centre, less 0.3 m."""
+    d = []
+    for p in env.panels:
+        a = p.corner[:2]
+        b = a + p.direction[:2] * p.width
+        t = np.clip(np.dot(-a, b - a) / max(float(np.dot(b - a, b - a)), 1e-12), 0.0, 1.0)
+        d.append(float(np.linalg.norm(a + t * (b - a))))
+    return min(d) - 0.3 if d else 6.0
 
 
 def render_sequence(
@@ -494,8 +646,12 @@ def render_sequence(
     distractors: tuple[int, int] = (1, 3),
     progress: Callable[[int], None] | None = None,
     meta: dict[str, Any] | None = None,
+    kind: str = "model",
 ) -> dict[str, Any]:
     """Render one planned sequence into ``folder`` (which must be empty or absent).
+
+    ``kind`` is ``"capture"`` or ``"model"`` (:data:`KINDS`); people whose motion has no captured
+    skeleton (procedural motion) are driven by the model in either.
 
     Returns the ``synth.json`` document written.
     """
@@ -503,6 +659,9 @@ def render_sequence(
     from services.scene.background import build_environment, find_backgrounds
     from services.scene.render import SceneRenderer, SensorModel, apply_sensor
 
+    if kind not in KINDS:
+        raise ValueError(f"kind must be one of {KINDS}, got {kind!r}")
+    capture = kind == "capture"
     started = time.perf_counter()
     fps = float(rig.fps or DEFAULT_FPS)
     rig = Rig(cameras=rig.cameras, fps=fps)
@@ -510,7 +669,10 @@ def render_sequence(
     n = plan.n_frames
     motions = place_people([m for m in plan.motions], rng, n)
     actors = [random_actor(_seed(plan.seed, 10 + j)) for j in range(len(motions))]
-    poses = [pose_actor(a.shape, m, mesh=a.mesh) for a, m in zip(actors, motions, strict=True)]
+    skeletons = ["capture" if capture and m.upper is not None else "model" for m in motions]
+    poses = [
+        pose_actor(a.shape, m, mesh=a.mesh, skeleton=sk) for a, m, sk in zip(actors, motions, skeletons, strict=True)
+    ]
     library = find_backgrounds(data_dir)
     duration = (n + empty_frames) / fps
     cam_dirs = [c.center[:2] / np.linalg.norm(c.center[:2]) for c in rig.cameras if np.linalg.norm(c.center[:2]) > 0]
@@ -519,7 +681,7 @@ def render_sequence(
         d = -cam_dirs[int(rng.integers(len(cam_dirs)))]
         train_side = float(np.arctan2(d[1], d[0]) + rng.uniform(-0.3, 0.3))
     env = build_environment(rng, library, duration, train_side=train_side, train=bool(rng.random() < 0.8))
-    extras = []
+    extras: list[Any] = []
     lo, hi = distractors
     for j in range(int(rng.integers(lo, hi + 1)) if hi >= lo else 0):
         az = float(rng.uniform(-np.pi, np.pi))
@@ -540,6 +702,15 @@ def render_sequence(
         da = random_actor(_seed(plan.seed, 60 + j), detail="low")
         extras.append((da, pose_actor(da.shape, dm, mesh=da.mesh)))
     sensors = [SensorModel.random(np.random.default_rng(_seed(plan.seed, 70 + k))) for k in range(len(rig))]
+    crossings: list[Crossing] = []
+    if capture:
+        # their own stream, so that the rest of the scene is drawn as in a model scene
+        crng = np.random.default_rng(_seed(plan.seed, 90))
+        floor = [p.transforms[:, 0, :2, 3] for p in poses]
+        count = int(crng.binomial(2, 0.6))
+        for da, dp, cr in crossing_walkers(crng, rig, floor, fps, plan.seed, _ring_radius(env), count):
+            extras.append((da, dp, cr.visible))
+            crossings.append(cr)
 
     folder.mkdir(parents=True, exist_ok=True)
     write_calibration(rig, folder / "calibration.json")
@@ -548,7 +719,9 @@ def render_sequence(
         (folder / "masks" / c.name).mkdir(parents=True, exist_ok=True)
         if empty_frames:
             (folder / "background" / c.name).mkdir(parents=True, exist_ok=True)
-    renderer = SceneRenderer(rig, env, list(zip(actors, poses, strict=True)), extras)
+    renderer = SceneRenderer(
+        rig, env, list(zip(actors, poses, strict=True)), extras, shadows="cast" if capture else "contact"
+    )
     try:
         for e in range(empty_frames):
             views = renderer.render(0, e / fps, with_people=False)
@@ -575,10 +748,11 @@ def render_sequence(
 
     gt = GroundTruth(positions={i: {j: p.joints[i] for j, p in enumerate(poses)} for i in range(n)})
     write_groundtruth(gt, folder / "groundtruth.json")
+    fitted = [p.fit_errors for p in poses if p.fit_errors is not None]
     write_json(
         folder / "groundtruth_angles.json",
         {
-            "about": ANGLES_ABOUT,
+            "about": ANGLES_ABOUT_CAPTURE if fitted else ANGLES_ABOUT,
             "pose_names": list(POSE_NAMES),
             "joint_names": list(JOINT_NAMES),
             "people": [
@@ -591,14 +765,20 @@ def render_sequence(
                         "upper_arm_length": a.shape.upper_arm,
                         "lower_arm_length": a.shape.lower_arm,
                     },
+                    **({"skeleton": p.skeleton, "fit_error_cm": _error_summary(p.fit_errors)} if fitted else {}),
                 }
-                for j, a in enumerate(actors)
+                for j, (a, p) in enumerate(zip(actors, poses, strict=True))
             ],
             "frames": [
                 {
                     "index": i,
                     "people": [
-                        {"id": j, "angles": p.angles[i].tolist(), "root": p.roots[i].tolist()}
+                        {
+                            "id": j,
+                            "angles": p.angles[i].tolist(),
+                            "root": p.roots[i].tolist(),
+                            **({"fit_error_m": float(p.fit_errors[i])} if p.fit_errors is not None else {}),
+                        }
                         for j, p in enumerate(poses)
                     ],
                 }
@@ -609,14 +789,24 @@ def render_sequence(
     doc = {
         "name": plan.name,
         "seed": plan.seed,
+        "kind": kind,
         "fps": fps,
         "frames": n,
         "empty_frames": empty_frames,
         "people": [
-            {"id": j, "clips": plan.clips[j] if j < len(plan.clips) else [], "motion": m.source, "actor": a.to_dict()}
-            for j, (m, a) in enumerate(zip(motions, actors, strict=True))
+            {
+                "id": j,
+                "clips": plan.clips[j] if j < len(plan.clips) else [],
+                "motion": m.source,
+                "skeleton": p.skeleton,
+                **({"fit_error_cm": _error_summary(p.fit_errors)} if p.fit_errors is not None else {}),
+                "actor": a.to_dict(),
+            }
+            for j, (m, a, p) in enumerate(zip(motions, actors, poses, strict=True))
         ],
         "background_people": len(extras),
+        "crossings": [c.to_dict(rig) for c in crossings],
+        "shadows": "cast" if capture else "contact",
         "backgrounds": env.sources,
         "train": env.train is not None,
         "sensors": [s.to_dict() for s in sensors],
@@ -627,6 +817,18 @@ def render_sequence(
     }
     write_json(folder / "synth.json", doc)
     return doc
+
+
+def _error_summary(errors: FloatArray | None) -> dict[str, float] | None:
+    """Mean, 90th percentile and maximum of per-frame errors (metres), in centimetres."""
+    if errors is None:
+        return None
+    e = 100.0 * np.asarray(errors)
+    return {
+        "mean": round(float(e.mean()), 3),
+        "p90": round(float(np.percentile(e, 90)), 3),
+        "max": round(float(e.max()), 3),
+    }
 
 
 def _version(pkg: str) -> str:
@@ -662,7 +864,17 @@ def write_sequences(
     for plan in plans:
         tmp = Path(tempfile.mkdtemp(prefix=f".{plan.name}.", suffix=".tmp", dir=out_dir))
         try:
-            render_sequence(plan, tmp, rig, options.data_dir, options.empty_frames, options.distractors, progress, meta)
+            render_sequence(
+                plan,
+                tmp,
+                rig,
+                options.data_dir,
+                options.empty_frames,
+                options.distractors,
+                progress,
+                meta,
+                kind=options.scene_kind,
+            )
             final = out_dir / plan.name
             old = None
             if final.exists():

@@ -33,6 +33,8 @@ def test_smoke_preset_from_the_command_line(tmp_path, capsys):
         (["--preset", "smoke", "--rig", "missing.json"], "--rig missing.json: no such file"),
         (["--preset", "smoke", "--mocap", "nowhere"], "--mocap nowhere: no such folder"),
         (["--preset", "station12", "--data", "nowhere"], "--data nowhere: no such folder"),
+        (["--preset", "train", "--kind", "honest"], "unknown --kind 'honest'; kinds are capture, model"),
+        (["--preset", "smoke", "--kind", "capture"], "--kind capture needs motion capture"),
     ],
 )
 def test_bad_input_exits_2_with_one_line_and_writes_nothing(tmp_path, capsys, monkeypatch, args, message):

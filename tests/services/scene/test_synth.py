@@ -135,3 +135,103 @@ def test_train_plan_uses_every_training_clip_once(shared_data):
     train = [p.rsplit("/", 1)[-1] for p in read_split()["train"]]
     assert sorted(used) == sorted(train)
     assert all(p.n_frames <= 40 for p in plans)
+
+
+# -- capture scenes -------------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def capture_scene(tmp_path_factory):
+    from tests.services.motion.samples import CAPTURE_FRAMES, simple_bvh
+
+    root = tmp_path_factory.mktemp("capture")
+    (root / "mocap").mkdir()
+    (root / "mocap" / "shrug.bvh").write_text(simple_bvh(CAPTURE_FRAMES, frame_time=0.05))
+    options = SynthOptions(preset="station12", seed=5, mocap_dir=root / "mocap")
+    write_sequences(options, root / "a")
+    return root, options
+
+
+def _yaw_fit(a, b):
+    """The largest distance left once the best turn about the vertical and shift take ``a`` onto ``b`` ((N, 3))."""
+    ca, cb = a.mean(axis=0), b.mean(axis=0)
+    p, q = a - ca, b - cb
+    yaw = np.arctan2(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]), np.sum(p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1]))
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return np.linalg.norm(p @ R.T - q, axis=1).max()
+
+
+def test_a_capture_scenes_ground_truth_is_the_captured_skeleton(capture_scene):
+    from services.io.sequence import read_true_poses
+    from services.scene.actor import ActorShape
+    from tests.services.motion.samples import expected_capture_joints
+
+    root, _ = capture_scene
+    seq = root / "a" / "shrug"
+    meta = json.loads((seq / "synth.json").read_text())
+    assert meta["kind"] == "capture" and meta["shadows"] == "cast" and meta["people"][0]["skeleton"] == "capture"
+    shape = ActorShape(**meta["people"][0]["actor"]["shape"])
+    gt = load_sequence(seq).groundtruth
+    got = np.stack([gt.people(i)[0] for i in range(10)])
+    # the hand-worked joints, placed by one turn about the vertical and one shift
+    assert _yaw_fit(expected_capture_joints(shape).reshape(-1, 3), got.reshape(-1, 3)) < 1e-6
+    # the angles are the model's closest poses, with their errors
+    doc = json.loads((seq / "groundtruth_angles.json").read_text())
+    assert "approximation" in doc["about"]
+    body = BodyModel(**{k: tuple(v) if isinstance(v, list) else v for k, v in doc["people"][0]["body"].items()})
+    errors = []
+    for fa in doc["frames"]:
+        p = fa["people"][0]
+        model = forward_kinematics(np.array(p["angles"]), np.array(p["root"]), body)[0]
+        err = np.linalg.norm(model - got[fa["index"]], axis=1).mean()
+        assert p["fit_error_m"] == pytest.approx(err, abs=1e-9)
+        errors.append(err)
+    assert max(errors[:6]) < 1e-4 and errors[7] > 0.005  # the shrug is beyond the model
+    assert doc["people"][0]["fit_error_cm"]["max"] == pytest.approx(100 * max(errors), abs=1e-3)
+    assert meta["people"][0]["fit_error_cm"] == doc["people"][0]["fit_error_cm"]
+    assert read_true_poses(seq).people(7)[0][0].shape == (13,)
+
+
+def test_the_same_seed_gives_the_same_capture_scene(capture_scene, tmp_path):
+    root, options = capture_scene
+    write_sequences(options, tmp_path)
+    a, b = root / "a" / "shrug", tmp_path / "shrug"
+    files = sorted(p.relative_to(a) for p in a.rglob("*") if p.is_file() and p.name != "synth.json")
+    assert len(files) > 60
+    for rel in files:
+        assert (a / rel).read_bytes() == (b / rel).read_bytes(), rel
+
+
+def test_the_model_kind_is_still_there_and_smoke_cannot_be_captured(tmp_path):
+    assert SynthOptions(preset="station12").scene_kind == "capture"
+    assert SynthOptions(preset="smoke").scene_kind == "model"
+    assert SynthOptions(preset="smoke", mocap_dir=tmp_path).scene_kind == "capture"
+    assert SynthOptions(preset="train", kind="model").scene_kind == "model"
+    with pytest.raises(ValueError, match="--kind capture needs motion capture"):
+        SynthOptions(preset="smoke", kind="capture")
+    with pytest.raises(ValueError, match="--kind must be one of capture, model"):
+        SynthOptions(preset="train", kind="honest")
+
+
+def test_crossing_walkers_pass_between_a_camera_and_the_person_and_keep_clear():
+    from services.geometry.rigs import default_rig
+    from services.scene.synth import CROSSING_CLEARANCE, CROSSINGS, crossing_walkers
+
+    rig = default_rig()
+    n = 60
+    person = np.stack([np.linspace(-0.5, 0.5, n), np.zeros(n)], axis=1)
+    walkers = crossing_walkers(np.random.default_rng(3), rig, [person], 20.0, 11, 5.8, 3)
+    assert len(walkers) == 3
+    for _, pose, c in walkers:
+        xy = pose.transforms[:, 0, :2, 3]
+        cam = rig.cameras[c.camera].center[:2]
+        target = person[c.frame]
+        # on the line of sight at the frame, the drawn fraction of the way from the camera
+        np.testing.assert_allclose(xy[c.frame], cam + c.fraction * (target - cam), atol=1e-9)
+        assert CROSSINGS[0] <= c.fraction <= CROSSINGS[1]
+        assert np.linalg.norm(xy[:n] - person, axis=1).min() >= CROSSING_CLEARANCE
+        # in the scene only inside the ring, and there at the crossing
+        assert c.visible[c.frame] and not c.visible[np.linalg.norm(xy, axis=1) >= 5.8].any()
+        # walking across the line of sight, not along it
+        step = xy[c.frame + 1] - xy[c.frame - 1]
+        sight = (target - cam) / np.linalg.norm(target - cam)
+        assert abs(np.dot(step / np.linalg.norm(step), sight)) < np.sin(np.deg2rad(25.0))
