@@ -41,7 +41,6 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from services.body.fit import fit_pose
 from services.body.model import DEFAULT_BODY, BodyModel, joints_from_transforms, rot_y, segment_transforms, wrap_angle
 from services.motion.track import BodyMotion
 
@@ -974,6 +973,9 @@ def pose_actor(
         seg = segment_transforms(motion.angles, root, body)
         angles = motion.angles.copy()
     else:
+        # imported here: SciPy's optimiser takes seconds to import, and model scenes never need it
+        from services.body.fit import fit_pose
+
         cj = capture_joints(shape, motion, pelvis)
         # the model's closest pose, for the angles file only: the mesh follows the capture
         fit = fit_pose(cj.joints, body, motion.angles, cj.joints[:, 0])
