@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.body.model import DEFAULT_BODY, BodyModel, joints_from_transforms, rot_y, segment_transforms, wrap_angle
-from services.motion.track import BodyMotion
+from services.motion.track import BodyMotion, UpperBody
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int32]
@@ -1055,23 +1055,13 @@ class CapturedJoints:
         The 8 ground-truth locations (:data:`services.body.model.JOINT_NAMES`).
     neck : (F, 3) float array
         The base of the neck.
-    abdomen, chest, head : (F, 3, 3) float arrays
-    clavicles : (F, 2, 3, 3) float array
-        The captured frames (:class:`~services.motion.track.UpperBody`).
-    limbs : (F, 2, 3, 3) float array
-        Unit directions of (upper arm, forearm, hand), (left, right).
-    arms : (F, 2, 3, 3, 3) float array
-        The captured orientations of those bones.
+    upper : UpperBody
+        The captured frames and directions they were built from.
     """
 
     joints: FloatArray
     neck: FloatArray
-    abdomen: FloatArray
-    chest: FloatArray
-    clavicles: FloatArray
-    head: FloatArray
-    limbs: FloatArray
-    arms: FloatArray
+    upper: UpperBody
 
 
 def capture_joints(shape: ActorShape, motion: BodyMotion, pelvis: FloatArray) -> CapturedJoints:
@@ -1111,7 +1101,7 @@ def capture_joints(shape: ActorShape, motion: BodyMotion, pelvis: FloatArray) ->
         wrists.append(el + shape.lower_arm * u.limbs[:, k, 1])
     head = neck + shape.head_center * u.head[:, :, 2]
     joints = np.stack([torso, head, shoulders[0], elbows[0], wrists[0], shoulders[1], elbows[1], wrists[1]], axis=1)
-    return CapturedJoints(joints, neck, u.abdomen, u.chest, u.clavicles, u.head, u.limbs, u.arms)
+    return CapturedJoints(joints, neck, u)
 
 
 def _aligning(a: FloatArray, b: FloatArray) -> FloatArray:
@@ -1144,19 +1134,20 @@ def _capture_bones(T: FloatArray, cj: CapturedJoints, shape: ActorShape) -> None
     """
     nb = shape.neck_base
     torso = cj.joints[:, 0]
-    T[:, _B["torso"], :3, :3] = cj.chest
+    u = cj.upper
+    T[:, _B["torso"], :3, :3] = u.chest
     T[:, _B["torso"], :3, 3] = torso
-    T[:, _B["spine"], :3, :3] = cj.abdomen
+    T[:, _B["spine"], :3, :3] = u.abdomen
     T[:, _B["spine"], :3, 3] = torso
-    T[:, _B["head"], :3, :3] = cj.head
+    T[:, _B["head"], :3, :3] = u.head
     T[:, _B["head"], :3, 3] = cj.neck
     for k, side in enumerate("lr"):
-        cl = cj.clavicles[:, k]
+        cl = u.clavicles[:, k]
         T[:, _B[f"{side}_clavicle"], :3, :3] = cl
         T[:, _B[f"{side}_clavicle"], :3, 3] = cj.neck - nb * cl[:, :, 2]
         for b, name in enumerate((f"{side}_upper_arm", f"{side}_forearm", f"{side}_hand")):
-            R = cj.arms[:, k, b]
-            T[:, _B[name], :3, :3] = _aligning(R[:, :, 2], -cj.limbs[:, k, b]) @ R
+            R = u.arms[:, k, b]
+            T[:, _B[name], :3, :3] = _aligning(R[:, :, 2], -u.limbs[:, k, b]) @ R
         T[:, _B[f"{side}_upper_arm"], :3, 3] = cj.joints[:, 2 + 3 * k]
         T[:, _B[f"{side}_forearm"], :3, 3] = cj.joints[:, 3 + 3 * k]
         T[:, _B[f"{side}_hand"], :3, 3] = cj.joints[:, 4 + 3 * k]
