@@ -43,7 +43,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
@@ -59,6 +59,10 @@ from services.motion.clips import MOCAP_SUFFIXES, load_clip
 from services.motion.procedural import procedural_motion
 from services.motion.retarget import retarget
 from services.motion.track import BodyMotion, concatenate
+
+if TYPE_CHECKING:
+    from services.scene.actor import Actor, ActorPose
+    from services.scene.background import Environment
 
 FloatArray = NDArray[np.float64]
 
@@ -563,7 +567,7 @@ def crossing_walkers(
     seed: int,
     ring: float,
     count: int,
-) -> list[tuple[Any, Any, Crossing]]:
+) -> list[tuple[Actor, ActorPose, Crossing]]:
     """Background people who walk straight across a camera's line of sight to a person of interest.
 
     For each of ``count`` walkers a camera, a person, a frame (within the middle 80 % of the
@@ -626,7 +630,7 @@ def crossing_walkers(
     return out
 
 
-def _ring_radius(env: Any) -> float:
+def _ring_radius(env: Environment) -> float:
     """The nearest distance of the backdrop panels from the centre, less 0.3 m."""
     d = []
     for p in env.panels:
@@ -681,7 +685,7 @@ def render_sequence(
         d = -cam_dirs[int(rng.integers(len(cam_dirs)))]
         train_side = float(np.arctan2(d[1], d[0]) + rng.uniform(-0.3, 0.3))
     env = build_environment(rng, library, duration, train_side=train_side, train=bool(rng.random() < 0.8))
-    extras: list[Any] = []
+    extras: list[tuple[Actor, ActorPose, NDArray[np.bool_]]] = []
     lo, hi = distractors
     for j in range(int(rng.integers(lo, hi + 1)) if hi >= lo else 0):
         az = float(rng.uniform(-np.pi, np.pi))
@@ -700,7 +704,8 @@ def render_sequence(
             name=f"distractor{j}",
         )
         da = random_actor(_seed(plan.seed, 60 + j), detail="low")
-        extras.append((da, pose_actor(da.shape, dm, mesh=da.mesh)))
+        dp = pose_actor(da.shape, dm, mesh=da.mesh)
+        extras.append((da, dp, np.ones(dp.transforms.shape[0], dtype=bool)))
     sensors = [SensorModel.random(np.random.default_rng(_seed(plan.seed, 70 + k))) for k in range(len(rig))]
     crossings: list[Crossing] = []
     if capture:
