@@ -454,13 +454,16 @@ class EnvironmentView:
         t: float,
         lighting: Lighting,
         shadows: list[FloatArray],
-        linear_cache: dict[int, NDArray[np.float32]],
+        linear_cache: dict[int, tuple[Image, NDArray[np.float32]]],
         sun_shadow: NDArray[np.float32] | None = None,
     ) -> NDArray[np.float32]:
         """Linear RGB ``(H, W, 3)`` of the environment at time ``t``.
 
         ``shadows`` are floor points (x, y) under people, darkened softly; ``linear_cache`` holds the
-        linearised source frames of this time step (shared by the cameras). ``sun_shadow``
+        linearised source frames of this time step (shared by the cameras), each with its frame: keyed by
+        the frame's ``id``, which Python gives again to a new object once the old one is freed, so an
+        entry counts only while it holds that very frame (a freed procedural frame's id, taken by
+        another source's frame, once painted one camera's backdrop from the wrong source). ``sun_shadow``
         ``(H, W)`` in [0, 1] is the floor's cast shadow: the sun's light is scaled by
         ``1 - sun_shadow`` on the floor, and the soft darkening under people then dims the lamp's
         light only.
@@ -469,9 +472,10 @@ class EnvironmentView:
         for p, mask, box in self.panels:
             if p.source.animated:
                 img = p.source.frame(t)
-                lin = linear_cache.get(id(img))
-                if lin is None:
-                    lin = linear_cache.setdefault(id(img), _to_linear(img))
+                entry = linear_cache.get(id(img))
+                if entry is None or entry[0] is not img:
+                    entry = linear_cache[id(img)] = (img, _to_linear(img))
+                lin = entry[1]
                 self._paint(albedo, p, mask, box, lin)
         cos_sun = self.cos_sun
         normals = self.normals32
@@ -617,7 +621,7 @@ class SceneRenderer:
             ``labels``: ``(H, W)`` uint8, person ``k`` as ``k + 1``, 0 elsewhere.
         """
         feet = self._update(frame, t, with_people)
-        cache: dict[int, NDArray[np.float32]] = {}
+        cache: dict[int, tuple[Image, NDArray[np.float32]]] = {}
         out = []
         casters = self._present(frame, with_people) if self.shadows == "cast" else []
         for cam, view, node, ev in zip(self.rig.cameras, self.views, self.cam_nodes, self.env_views, strict=True):

@@ -173,3 +173,29 @@ def test_a_walker_in_front_hides_the_person_in_that_view_only(rig):
     np.testing.assert_array_equal(hidden[2], masks[2])
     # the walker itself is never in a mask
     assert set(np.unique(hidden[1])) <= {0, 1}
+
+
+def test_a_stale_cache_entry_under_a_reused_frame_id_is_not_taken(rig):
+    """The linearised backdrop frames are cached per time step by the frame's id; Python reuses the id
+    of a freed frame (procedural backdrops make a new frame per call), so an entry under that id
+    holding another frame must be recomputed, not used."""
+    from services.scene.render import EnvironmentView
+
+    for seed in range(50):
+        env = build_environment(np.random.default_rng(seed), Library(), 2.0, train=False)
+        view = EnvironmentView(rig.cameras[0], env)
+        animated = [p for p, _, _ in view.panels if p.source.animated]
+        if animated:
+            break
+    assert animated, "no environment with an animated panel among 50 seeds"
+    t = 0.5
+    for p in animated:
+        fixed = p.source.frame(t)
+        p.source.frame = lambda _t, fixed=fixed: fixed  # the same object on every call
+    clean = view.image(t, env.lighting, [], {})
+    poisoned: dict = {}
+    for p in animated:
+        frame = p.source.frame(t)
+        # another frame that once had this id, and its linearised pixels
+        poisoned[id(frame)] = (np.full_like(frame, 255), np.ones(frame.shape, np.float32))
+    np.testing.assert_array_equal(view.image(t, env.lighting, [], poisoned), clean)
