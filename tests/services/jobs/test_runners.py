@@ -164,3 +164,18 @@ def test_the_trajectory_stage_follows_the_last_running_chunk_frame_by_frame(tmp_
         job = s.get(Job, job_id)
         assert (job.status, job.frames_tracked, job.trajectory_node) == ("running", 8, None)
     assert not following.is_set()
+
+
+def test_a_failure_reason_names_no_server_folder(tmp_path):
+    settings = Settings(home=tmp_path / "home")
+    stored = settings.sequences_dir / "0123abcd"
+    reason = (
+        f"chunk 1: FormatError: {stored}/frames/cam0/000004.png: truncated PNG; "
+        f"library {settings.home}/libs/x.ptlib missing"
+    )
+    public = runners.public_reason(reason, settings)
+    assert public == (
+        "chunk 1: FormatError: frames/cam0/000004.png: truncated PNG; library $POSETRELLIS_HOME/libs/x.ptlib missing"
+    )
+    assert str(tmp_path) not in public
+    assert runners.public_reason("no path here", settings) == "no path here"
