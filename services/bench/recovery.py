@@ -2,7 +2,8 @@
 
 The ``single`` job on one sequence runs three times through the job pipeline, each time on a freshly
 started local worker: undisturbed; with its worker (main process and pool) SIGKILLed ``kill_after`` seconds
-after the job's first chunk is done and a new worker started at once; and undisturbed again. Nobody
+after the job's first chunk is done (then as soon as it holds a chunk, unless stage 1 is over) and a new
+worker started at once; and undisturbed again. Nobody
 reconciles but the workers themselves (their heartbeats, :mod:`services.jobs.recovery`): no beat, and the
 benchmark only reads the job's status. Reports the three wall times (the killed run's includes the new
 worker's start-up) and whether the results are identical.
@@ -43,7 +44,7 @@ def bench_recovery(
     *,
     chunk_size: int = 10,
     processes: int = 2,
-    kill_after: float = 5.0,
+    kill_after: float = 1.0,
     timeout: float = 1800.0,
 ) -> BenchReport:
     """Measure the undisturbed job, the job whose worker is killed whole, and the undisturbed job again.
@@ -59,7 +60,8 @@ def bench_recovery(
     processes : int
         Pool processes per worker, at least 1.
     kill_after : float, seconds
-        The worker is killed this long after the job's first chunk is done.
+        The worker is killed this long after the job's first chunk is done (or as soon after as one of
+        the job's chunks is running, unless stage 1 is over by then).
     timeout : float, seconds
         Each run gives up (``JobFailed``) after this long.
 
@@ -163,6 +165,8 @@ def _measure(
     j1 = submit_job()
     poll(j1, lambda chunks: any(c.status == "done" for c in chunks))
     time.sleep(kill_after)
+    # the point is a worker killed while it holds a chunk: wait for one to be running unless stage 1 is over
+    poll(j1, lambda chunks: any(c.status == "running" for c in chunks) or all(c.status == "done" for c in chunks))
     with transaction(settings.database_url) as s:
         held = [int(c.chunk) for c in repo.chunks_of(s, j1) if c.status == "running"]
     pools.kill(victim)

@@ -23,7 +23,8 @@ def register_bench(bsub: Any) -> None:
         description=(
             "Run the single job on one sequence three times, each on a freshly started local worker: undisturbed; "
             "with its worker (main process and pool) SIGKILLed --kill-after seconds after the job's first chunk is "
-            "done and a new worker started at once; undisturbed again. Nobody reconciles but the workers (no beat; "
+            "done (then as soon as it holds a chunk) and a new worker started at once; undisturbed again. Nobody "
+            "reconciles but the workers (no beat; "
             "the benchmark only reads the job's status). Prints the three wall times and whether the results are "
             "identical. Uses the configured broker and database (POSETRELLIS_BROKER_URL / POSETRELLIS_DATABASE_URL) "
             "and liveness settings (POSETRELLIS_HEARTBEAT_SECONDS, POSETRELLIS_WORKER_DEAD_SECONDS, "
@@ -33,7 +34,12 @@ def register_bench(bsub: Any) -> None:
     p.add_argument("--data", required=True, help="a sequence (at least two chunks long)")
     p.add_argument("--chunk-size", type=int, default=10)
     p.add_argument("--processes", type=int, default=2, help="pool processes per worker (default 2)")
-    p.add_argument("--kill-after", type=float, default=5.0, help="seconds after the first chunk is done (default 5)")
+    p.add_argument(
+        "--kill-after",
+        type=float,
+        default=1.0,
+        help="seconds after the first chunk is done (default 1; then as soon as one of its chunks is running)",
+    )
     p.add_argument("--json", metavar="FILE", help="also write the figures to FILE")
     p.set_defaults(handler=_bench_recovery)
 
