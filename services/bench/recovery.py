@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Protocol
@@ -85,21 +84,15 @@ def bench_recovery(
     Uses the configured broker and database (``POSETRELLIS_BROKER_URL`` / ``POSETRELLIS_DATABASE_URL``),
     or the embedded default in a temporary ``POSETRELLIS_HOME``.
     """
-    from services.settings import Settings
-
     if chunk_size < 1 or processes < 1 or kill_after < 0 or timeout <= 0:
         raise ValueError(
             f"need chunk_size >= 1, processes >= 1, kill_after >= 0 and timeout > 0, got {chunk_size}, "
             f"{processes}, {kill_after} and {timeout}"
         )
-    env_settings = Settings()
+    from services.bench.scale import bench_settings
+
     with contextlib.ExitStack() as stack:
-        if env_settings.embedded_broker and not os.environ.get("POSETRELLIS_HOME"):
-            tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="posetrellis-bench-"))
-            settings = Settings(home=Path(tmp))
-        else:
-            settings = env_settings
-        return _measure(settings, Path(sequence), pools, chunk_size, processes, kill_after, timeout)
+        return _measure(bench_settings(stack), Path(sequence), pools, chunk_size, processes, kill_after, timeout)
 
 
 def _measure(

@@ -72,22 +72,27 @@ def bench_scale(
     Uses the configured broker and database (``POSETRELLIS_BROKER_URL`` / ``POSETRELLIS_DATABASE_URL``),
     or the embedded default in a temporary ``POSETRELLIS_HOME``.
     """
-    from services.settings import Settings
-
     if not sequences:
         raise ValueError("need at least one sequence")
     if not workers or min(workers) < 1 or not simulate or min(simulate) < 1:
         raise ValueError("workers and simulate must be non-empty lists of whole numbers of at least 1")
     if batch < 1 or chunk_size < 1:
         raise ValueError(f"batch and chunk_size must be at least 1, got {batch} and {chunk_size}")
-    env_settings = Settings()
     with contextlib.ExitStack() as stack:
-        if env_settings.embedded_broker and not os.environ.get("POSETRELLIS_HOME"):
-            tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="posetrellis-bench-"))
-            settings = Settings(home=Path(tmp))
-        else:
-            settings = env_settings
-        return _measure(settings, list(sequences), workers, simulate, local_workers, chunk_size, batch)
+        return _measure(bench_settings(stack), list(sequences), workers, simulate, local_workers, chunk_size, batch)
+
+
+def bench_settings(stack: contextlib.ExitStack) -> Any:
+    """The deployment a benchmark of the job pipeline runs on: the configured broker and database
+    (``POSETRELLIS_BROKER_URL`` / ``POSETRELLIS_DATABASE_URL``), or, for the embedded default without a
+    ``POSETRELLIS_HOME``, the embedded default in a temporary home that ``stack`` removes."""
+    from services.settings import Settings
+
+    env_settings = Settings()
+    if env_settings.embedded_broker and not os.environ.get("POSETRELLIS_HOME"):
+        tmp = stack.enter_context(tempfile.TemporaryDirectory(prefix="posetrellis-bench-"))
+        return Settings(home=Path(tmp))
+    return env_settings
 
 
 def _measure(
