@@ -44,8 +44,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(v1)
     add_dashboard(app)
     app.add_middleware(BodyLimit, upload_path=UPLOAD_PATH, upload_limit=cfg.max_upload_bytes)
-    # result documents, per-frame series and exports are JSON or text that compress about tenfold
-    app.add_middleware(GZipMiddleware, minimum_size=4096)
+    # result documents, per-frame series and exports are JSON or text that compress about tenfold; overlay
+    # PNGs are compressed already
+    app.add_middleware(
+        GZipMiddleware, minimum_size=4096, compresslevel=6, exclude_content_types=("text/event-stream", "image/png")
+    )
 
     @app.exception_handler(FormatError)
     async def _format_error(_: Request, exc: FormatError) -> JSONResponse:

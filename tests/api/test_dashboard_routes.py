@@ -114,7 +114,9 @@ def test_an_overlay_draws_the_frames_answers_on_its_cameras(api, pg_settings, fi
             drawn = [(0, at[frame].online.angles, at[frame].online.root)] if frame in at else []
             return overlay_frame(seq, frame, drawn, renderer, cameras=cameras, scale=scale, label=f"frame {frame}")
 
-        whole = png(api.get(f"/v1/jobs/{job_id}/overlay?frame=10", headers=auth))
+        r = api.get(f"/v1/jobs/{job_id}/overlay?frame=10", headers={**auth, "Accept-Encoding": "gzip"})
+        assert "content-encoding" not in r.headers  # a PNG is compressed already: not gzipped again
+        whole = png(r)
         assert whole.shape == (h // 2, len(cams) * (w // 2), 3)
         assert np.array_equal(whole, expected(10))
         one = png(api.get(f"/v1/jobs/{job_id}/overlay?frame=10&camera={cams[1]}&scale=1", headers=auth))
