@@ -18,6 +18,9 @@ Every variable has the prefix ``POSETRELLIS_``:
     The server's default exemplar library for jobs that name none: the name of a registered library
     (``posetrellis library register``) or the path of a library file (registered under its file
     name on first use). Unset: every job must name one, or ask for ``config: track-only``.
+``POSETRELLIS_WARM_CACHE``
+    1 (default): workers keep the voxel lookups and empty-scene estimates they make in
+    ``$POSETRELLIS_HOME/cache`` and load them on their next start; 0: every pool makes its own.
 ``POSETRELLIS_MAX_UPLOAD_BYTES``, ``POSETRELLIS_ARCHIVE_MAX_MEMBERS``, ``..._MAX_BYTES``, ``..._MAX_RATIO``
     What one sequence upload may be: its request body (default 8 GiB; a larger declared
     ``Content-Length`` is answered 413 before anything is read), and what its archive may unpack
@@ -65,6 +68,10 @@ class Settings(BaseSettings):
     """The temporal configurations' trajectory stage stores its whole state (tens of MB per person at
     N = 500) every this many frames; answers are committed every 5 frames regardless."""
 
+    warm_cache: bool = True
+    """Workers keep the voxel lookups and empty-scene estimates they make in ``$POSETRELLIS_HOME/cache`` and
+    load them from there on their next start (:mod:`services.io.warm_cache`); 0 turns that off."""
+
     library: str | None = None
     """The default exemplar library: a registered name or a library file (see the module docstring)."""
     max_upload_bytes: int = Field(default=8 * 1024**3, ge=1)
@@ -101,6 +108,11 @@ class Settings(BaseSettings):
     @property
     def results_dir(self) -> Path:
         return self.home / "results"
+
+    @property
+    def cache_dir(self) -> Path:
+        """What workers make on start-up and share (:attr:`warm_cache`)."""
+        return self.home / "cache"
 
     def ensure_home(self) -> None:
         """Create the home folders the embedded default writes to."""

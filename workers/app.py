@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import os
 import socket
 import sys
@@ -28,6 +30,11 @@ log = get_logger(__name__)
 
 app = Celery("posetrellis", include=["workers.tasks"])
 app.conf.update(celery_config(get_settings()))
+
+
+EXIT_AT_SHUTDOWN = "POSETRELLIS_EXIT_AT_SHUTDOWN"
+"""Set to 1 (local pools, :func:`services.cli.jobs.start_local_workers`): the worker's main process exits at
+once when its warm shutdown is over, without Python's teardown."""
 
 
 class Liveness(bootsteps.StartStopStep):
@@ -71,7 +78,7 @@ class Liveness(bootsteps.StartStopStep):
             self.thread = threading.Thread(target=self._loop, args=(every,), name="liveness", daemon=True)
             self.thread.start()
 
-    def _finish(self, **_: object) -> None:
+    def _finish(self, **kwargs: object) -> None:
         # the worker has stopped (a warm shutdown: its pool has finished every task it held)
         self.stopped.set()
         if self.thread is not None:
@@ -82,6 +89,17 @@ class Liveness(bootsteps.StartStopStep):
                     repo.forget_worker(s, self.name)
             except Exception:  # shutting down: the row then simply goes silent
                 log.warning("could not remove worker %s from the workers table", self.name)
+        if os.environ.get(EXIT_AT_SHUTDOWN) == "1":
+            # everything is stopped, acknowledged and recorded: leave without the interpreter's teardown of
+            # numba, OpenCV and the rest (a second or more, which the command that started this pool waited for)
+            if self.factory is not None:
+                with contextlib.suppress(Exception):
+                    self.factory.kw["bind"].dispose()  # the database sees its connection closed, not dropped
+            logging.shutdown()
+            sys.stdout.flush()
+            sys.stderr.flush()
+            code = getattr(kwargs.get("sender"), "exitcode", None)
+            os._exit(code if isinstance(code, int) else 0)
 
     def _loop(self, every: float) -> None:
         while not self.stopped.wait(every):
@@ -137,11 +155,14 @@ def _warm_up(**_: object) -> None:
     # loaded once in the main process, before the pool forks: every pool process inherits the library's
     # mapping (jobs naming it find it in load_library's cache) and the unfinished jobs' voxel lookups and
     # empty-scene seeds, instead of each process making them on its first task
-    from services.jobs.runners import warm_up
+    from services.jobs.runners import use_warm_cache, warm_up
 
     library = os.environ.get("POSETRELLIS_LIBRARY")
     try:
-        warmed = warm_up(get_settings(), library)
+        # the pool processes inherit the store too: a chunk of a job that started after this warm-up loads the
+        # lookup and the empty scene that another process made (or waits for the one making it)
+        use_warm_cache(settings)
+        warmed = warm_up(settings, library)
     except Exception as exc:  # the database may be down or a job broken: the tasks will say so
         log.warning("warm-up skipped: %s: %s", type(exc).__name__, exc)
         if library:

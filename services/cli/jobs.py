@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import itertools
 import os
 import signal
@@ -192,6 +193,8 @@ def start_local_workers(settings: Any, n: int, library: str | None = None) -> tu
     # after the other (bench scale) found the first pool's and timed the second pool's start-up as work
     log = logs / f"worker-{os.getpid()}-{next(_POOLS)}.log"
     env = _env(settings)
+    # stopped by this process once its work is done: nothing to wait for after the warm shutdown
+    env["POSETRELLIS_EXIT_AT_SHUTDOWN"] = "1"
     if library:
         env["POSETRELLIS_LIBRARY"] = library
     with log.open("ab") as fh:
@@ -226,17 +229,8 @@ def stop_local_workers(proc: subprocess.Popen[bytes], signalled: bool = False) -
 
 
 def _run(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
-    from services.io.files import write_json
-    from services.jobs import status as job_status
-    from services.jobs import submit
     from services.jobs.configure import pool_chunk_size, resolve_config
-    from services.jobs.queue import client
-    from services.persistence import repositories as repo
-    from services.persistence.db import transaction
     from services.persistence.schema import upgrade_database
-    from services.persistence.storage import store_sequence
     from services.settings import get_settings
 
     if args.workers < 0:
@@ -261,25 +255,44 @@ def _run(args: argparse.Namespace) -> int:
     settings = get_settings()
     settings.ensure_home()
     upgrade_database(settings.database_url)
-    stored = store_sequence(args.sequence, settings.sequences_dir)
-    if args.chunk_size is None and args.workers > 0:
-        config = configure(pool_chunk_size(stored.frame_count, args.workers))
-    if config.particle_filter and not (Path(stored.path) / "groundtruth_angles.json").is_file():
-        from services.pipeline.papf import NO_TRUE_POSES
-
-        raise CliError(f"{args.sequence}: {NO_TRUE_POSES}")
-    app = client(settings)
-    started = time.perf_counter()
-    with transaction(settings.database_url) as s:
-        job_id = submit.create_job(s, submit.record_sequence(s, stored).id, config).id
-    marks.mark("job created")
-    # started once the job exists: the pool warms up for it (voxel lookup, empty scene) before forking
+    # started before the sequence is stored: its imports (seconds) run beside the storing, the job's creation
+    # and this process's making of the voxel lookup and the empty scene, which its warm-up then loads
     proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
     stopping = False
     try:
+        # imported once the pool is starting (a second or more of this process's start-up)
+        from tqdm import tqdm
+
+        from services.io.files import write_json
+        from services.jobs import status as job_status
+        from services.jobs import submit
+        from services.jobs.queue import client
+        from services.jobs.runners import prepare_sequence, use_warm_cache
+        from services.persistence import repositories as repo
+        from services.persistence.db import transaction
+        from services.persistence.storage import store_sequence
+
+        stored = store_sequence(args.sequence, settings.sequences_dir)
+        if args.chunk_size is None and args.workers > 0:
+            config = configure(pool_chunk_size(stored.frame_count, args.workers))
+        if config.particle_filter and not (Path(stored.path) / "groundtruth_angles.json").is_file():
+            from services.pipeline.papf import NO_TRUE_POSES
+
+            raise CliError(f"{args.sequence}: {NO_TRUE_POSES}")
+        app = client(settings)
+        started = time.perf_counter()
+        with transaction(settings.database_url) as s:
+            job_id = submit.create_job(s, submit.record_sequence(s, stored).id, config).id
+        marks.mark("job created")
         with transaction(settings.database_url) as s:
             submit.enqueue(s, app, job_id)
         marks.mark("enqueued")
+        if proc is not None and use_warm_cache(settings):
+            # the pool is still importing: the lookup and the empty scene are made here meanwhile and kept in
+            # $POSETRELLIS_HOME/cache, where the pool's warm-up (or its first chunks) waits for them and loads them
+            with contextlib.suppress(ValueError, OSError):  # the job's tasks will fail it with the reason
+                prepare_sequence(str(stored.path), config)
+            marks.mark("prepared")
         bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
 
         def progress(status: dict[str, Any]) -> None:
@@ -319,16 +332,18 @@ def _run(args: argparse.Namespace) -> int:
         status = job_status.wait(settings, app, job_id, progress, poll=0.1, timeout=args.timeout)
         bar.close()
         marks.mark("job done")
+        if status["status"] != "failed":
+            # the job's result is complete in the database: written while the pool stops
+            with transaction(settings.database_url) as s:
+                doc = job_status.job_result(s, job_id)
+            write_json(args.out, doc)
+            marks.mark("result written")
     finally:
         if proc is not None:
             stop_local_workers(proc, signalled=stopping)
             marks.mark("pool stopped")
     if status["status"] == "failed":
         raise CliError(f"job {job_id} failed: {status['error']}" + (f" (worker log: {log})" if log else ""))
-    with transaction(settings.database_url) as s:
-        doc = job_status.job_result(s, job_id)
-    write_json(args.out, doc)
-    marks.mark("result written")
     s = doc["summary"]
 
     def fmt(v: float | None) -> str:

@@ -337,14 +337,47 @@ def _follow(
     return [], False, time.perf_counter() - began
 
 
+WARM_CACHE_PACKAGES = ("services.preprocess", "services.geometry")
+"""The code the voxel lookups and empty-scene estimates come from: part of their cache entries' names."""
+
+
+def use_warm_cache(settings: Settings) -> bool:
+    """Keep this process's voxel lookups and empty-scene estimates in ``$POSETRELLIS_HOME/cache`` (unless
+    ``POSETRELLIS_WARM_CACHE`` is 0): :func:`services.preprocess.pipeline.use_store`. Returns whether it does."""
+    from services.io.warm_cache import ArrayCache, code_salt
+    from services.preprocess.pipeline import use_store
+
+    if not settings.warm_cache:
+        use_store(None)
+        return False
+    use_store(ArrayCache(settings.cache_dir, code_salt(WARM_CACHE_PACKAGES)))
+    return True
+
+
+def prepare_sequence(path: str, config: PipelineConfig) -> None:
+    """Make (or load, :func:`use_warm_cache`) what every chunk of the stored sequence at ``path`` needs first:
+    :func:`services.preprocess.pipeline.prepare`. The sequence is opened and closed again here: open video
+    files must not be shared by forked processes.
+
+    Raises
+    ------
+    ValueError, OSError
+        If the sequence cannot be read or does not fit the configuration.
+    """
+    from services.preprocess.pipeline import prepare
+
+    seq = load_sequence(path)
+    try:
+        prepare(seq.read_frame, seq.rig, seq.indices, config.preprocess, sequence_backgrounds(seq))
+    finally:
+        seq.close()
+
+
 def warm_up(settings: Settings, library: str | None = None, jobs: int = 8) -> list[int]:
     """Load what the pool processes of a worker would each load on their first task, once, before the pool
     forks (the processes then share it): the exemplar ``library`` and, for each unfinished job (up to
     ``jobs``, oldest first), its library and its sequence's voxel lookup and empty-scene seeds
-    (:func:`services.preprocess.pipeline.prepare`). Sequences are opened and closed again here: open
-    video files must not be shared by forked processes. Returns the jobs warmed up for."""
-    from services.preprocess.pipeline import prepare
-
+    (:func:`prepare_sequence`). Returns the jobs warmed up for."""
     if library:
         load_library(library)
     with transaction(settings.database_url) as s:
@@ -365,11 +398,7 @@ def warm_up(settings: Settings, library: str | None = None, jobs: int = 8) -> li
             seen.add(key)
             if config.library is not None:
                 _library(config)
-            seq = load_sequence(path)
-            try:
-                prepare(seq.read_frame, seq.rig, seq.indices, config.preprocess, sequence_backgrounds(seq))
-            finally:
-                seq.close()
+            prepare_sequence(path, config)
         except (JobFailed, ValueError, OSError):
             continue  # the job's own task will fail it with the reason
         warmed.append(job_id)

@@ -8,6 +8,7 @@ of the shape ``(nx, ny, nz)`` (z fastest). Voxel ``(i, j, k)`` spans
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numba
@@ -294,6 +295,73 @@ def voxel_lookup(grid: VoxelGrid, rig: Rig, scale: float, block: int = 4) -> Vox
         block=int(block),
         block_rects=rects,
         block_seen=block_seen,
+    )
+
+
+def lookup_arrays(lookup: VoxelLookup) -> dict[str, NDArray[np.generic]]:
+    """A lookup as named arrays (to be kept outside the process; :func:`lookup_from_arrays` inverts it)."""
+    return {
+        "origin": lookup.grid.origin,
+        "voxel_size": np.array(lookup.grid.voxel_size, dtype=np.float64),
+        "grid_shape": np.array(lookup.grid.shape, dtype=np.int64),
+        "cameras": np.array(lookup.cameras, dtype=np.str_),
+        "pixel": lookup.pixel,
+        "offsets": lookup.offsets,
+        "shapes": np.array(lookup.shapes, dtype=np.int64).reshape(len(lookup.shapes), 2),
+        "seen": lookup.seen,
+        "block": np.array(lookup.block, dtype=np.int64),
+        "block_rects": lookup.block_rects,
+        "block_seen": lookup.block_seen,
+    }
+
+
+def lookup_from_arrays(arrays: Mapping[str, NDArray[np.generic]]) -> VoxelLookup:
+    """The lookup of :func:`lookup_arrays`.
+
+    Raises
+    ------
+    ValueError
+        If an array is missing or its type or shape does not fit the others.
+    """
+    try:
+        grid = VoxelGrid(
+            origin=np.asarray(arrays["origin"], dtype=np.float64),
+            voxel_size=float(arrays["voxel_size"]),
+            shape=tuple(int(n) for n in arrays["grid_shape"]),  # type: ignore[arg-type]
+        )
+        cameras = tuple(str(c) for c in arrays["cameras"])
+        shapes = tuple((int(h), int(w)) for h, w in np.asarray(arrays["shapes"]).reshape(-1, 2))
+        block = int(arrays["block"])
+        nx, ny, nz = grid.shape
+        n_blocks = (-(-nx // block)) * (-(-ny // block)) * (-(-nz // block))
+        want = {
+            "pixel": (np.int32, (len(cameras), grid.size)),
+            "offsets": (np.int64, (len(cameras) + 1,)),
+            "seen": (np.uint16, (grid.size,)),
+            "block_rects": (np.int32, (len(cameras), n_blocks, 4)),
+            "block_seen": (np.uint16, (n_blocks,)),
+        }
+        out = {}
+        for name, (dtype, shape) in want.items():
+            arr = np.asarray(arrays[name])
+            if arr.dtype != dtype or arr.shape != shape:
+                raise ValueError(f"{name} must be {np.dtype(dtype)} {shape}, got {arr.dtype} {arr.shape}")
+            arr.setflags(write=False)
+            out[name] = arr
+    except KeyError as exc:
+        raise ValueError(f"a voxel lookup needs the array {exc.args[0]!r}") from None
+    if len(shapes) != len(cameras):
+        raise ValueError(f"a voxel lookup needs one mask shape per camera, got {len(shapes)} for {len(cameras)}")
+    return VoxelLookup(
+        grid=grid,
+        cameras=cameras,
+        pixel=out["pixel"],
+        offsets=out["offsets"],
+        shapes=shapes,
+        seen=out["seen"],
+        block=block,
+        block_rects=out["block_rects"],
+        block_seen=out["block_seen"],
     )
 
 

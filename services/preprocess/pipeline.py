@@ -34,6 +34,7 @@ import threading
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Mapping, Sequence
+from typing import Protocol, TypeVar
 
 import cv2
 import numpy as np
@@ -44,11 +45,12 @@ from services.preprocess.background import CameraBackground, Image, to_processin
 from services.preprocess.config import PreprocessConfig
 from services.preprocess.detect import detect_people, person_pixels
 from services.preprocess.empty_scene import estimate_empty_scene, sample_positions
-from services.preprocess.grid import VoxelLookup, make_grid, voxel_lookup
+from services.preprocess.grid import VoxelLookup, lookup_arrays, lookup_from_arrays, make_grid, voxel_lookup
 from services.preprocess.results import FramePreprocess
 from services.preprocess.views import frame_views
 
 ReadFrame = Callable[[str, int], NDArray[np.uint8]]
+_T = TypeVar("_T")
 
 _LOOKUPS: OrderedDict[str, VoxelLookup] = OrderedDict()
 _LOOKUPS_LOCK = threading.Lock()
@@ -56,6 +58,63 @@ _LOOKUPS_MAX = 4
 _ESTIMATES: OrderedDict[str, list[Image | None]] = OrderedDict()
 _ESTIMATES_LOCK = threading.Lock()
 _ESTIMATES_MAX = 4
+
+
+class ArrayStore(Protocol):
+    """Where a process finds what another process made already (a folder of files: the workers use
+    :class:`services.io.warm_cache.ArrayCache`): named arrays under a ``kind`` and a ``key`` that is a digest
+    of everything they depend on."""
+
+    def get_or_make(
+        self, kind: str, key: str, make: Callable[[], dict[str, NDArray[np.generic]]]
+    ) -> dict[str, NDArray[np.generic]]:
+        """The arrays kept under ``kind`` and ``key``, else ``make()``'s, kept there for the next process."""
+        ...
+
+
+_STORE: ArrayStore | None = None
+
+
+def use_store(store: ArrayStore | None) -> ArrayStore | None:
+    """Keep voxel lookups and empty-scene estimates in ``store`` as well as in this process (None: only here).
+
+    :func:`lookup_for` and :func:`empty_scene` look there before they make one, and put what they make
+    there: the next process (a worker's pool, the next job on the same rig or sequence) loads it instead of
+    making it again. What is loaded is what would have been made (the key covers every input). Returns the
+    store used before."""
+    global _STORE
+    previous, _STORE = _STORE, store
+    return previous
+
+
+def _digest(text: str) -> str:
+    return hashlib.blake2b(text.encode(), digest_size=20).hexdigest()
+
+
+def _kept(
+    kind: str,
+    key: str,
+    make: Callable[[], _T],
+    to_arrays: Callable[[_T], dict[str, NDArray[np.generic]]],
+    from_arrays: Callable[[Mapping[str, NDArray[np.generic]]], _T],
+) -> _T:
+    """``make()``, or what the store keeps under ``kind`` and ``key`` (see :func:`use_store`)."""
+    store = _STORE
+    if store is None:
+        return make()
+    made: list[_T] = []
+
+    def build() -> dict[str, NDArray[np.generic]]:
+        made.append(make())
+        return to_arrays(made[0])
+
+    arrays = store.get_or_make(kind, key, build)
+    if made:
+        return made[0]
+    try:
+        return from_arrays(arrays)
+    except ValueError:
+        return make()  # kept by other code than this (the store's key names the code): made again here
 
 
 def chunk_bounds(all_indices: Sequence[int], config: PreprocessConfig) -> list[list[int]]:
@@ -85,7 +144,11 @@ def lookup_for(rig: Rig, config: PreprocessConfig) -> VoxelLookup:
         if key in _LOOKUPS:
             _LOOKUPS.move_to_end(key)
             return _LOOKUPS[key]
-    lookup = voxel_lookup(make_grid(rig, config), rig, config.bgs_scale, config.carve_block)
+
+    def make() -> VoxelLookup:
+        return voxel_lookup(make_grid(rig, config), rig, config.bgs_scale, config.carve_block)
+
+    lookup = _kept("lookup", _digest(key), make, lookup_arrays, lookup_from_arrays)
     with _LOOKUPS_LOCK:
         _LOOKUPS[key] = lookup
         while len(_LOOKUPS) > _LOOKUPS_MAX:
@@ -130,7 +193,9 @@ def _estimate_key(
 ) -> str:
     """A digest of everything an estimate depends on: the rig, the configuration, the images."""
     h = hashlib.blake2b(digest_size=20)
-    h.update(json.dumps([rig.to_dict()["cameras"], config.to_dict()], sort_keys=True).encode())
+    # every parameter but the chunk size, which only says where chunks start (the estimate is the same for all)
+    params = {k: v for k, v in config.to_dict().items() if k != "chunk_frames"}
+    h.update(json.dumps([rig.to_dict()["cameras"], params], sort_keys=True).encode())
     for c, stack in enumerate(samples):
         h.update(f"samples {c} {stack.shape}".encode())
         h.update(np.ascontiguousarray(stack).tobytes())
@@ -139,6 +204,26 @@ def _estimate_key(
             h.update(f"own {c} {img.shape}".encode())
             h.update(np.ascontiguousarray(img).tobytes())
     return h.hexdigest()
+
+
+def _estimate_arrays(estimate: Sequence[Image | None]) -> dict[str, NDArray[np.generic]]:
+    return {f"camera{c}": img for c, img in enumerate(estimate) if img is not None}
+
+
+def _estimate_from_arrays(
+    arrays: Mapping[str, NDArray[np.generic]], samples: Sequence[NDArray[np.uint8]], own: Mapping[int, Sequence[Image]]
+) -> list[Image | None]:
+    """The estimate of :func:`_estimate_arrays`: an image for each camera without its own frames."""
+    out: list[Image | None] = []
+    for c, stack in enumerate(samples):
+        if c in own:
+            out.append(None)
+            continue
+        img = np.asarray(arrays.get(f"camera{c}"))
+        if img.dtype != np.uint8 or img.shape != stack.shape[1:]:
+            raise ValueError(f"the stored empty scene of camera {c} is {img.dtype} {img.shape}, not {stack.shape[1:]}")
+        out.append(img)
+    return out
 
 
 def empty_scene(
@@ -178,7 +263,13 @@ def empty_scene(
         if estimate is not None:
             _ESTIMATES.move_to_end(key)
     if estimate is None:
-        estimate = estimate_empty_scene(samples, lookup, config, own)
+        estimate = _kept(
+            "empty_scene",
+            key,
+            lambda: estimate_empty_scene(samples, lookup, config, own),
+            _estimate_arrays,
+            lambda arrays: _estimate_from_arrays(arrays, samples, own),
+        )
         with _ESTIMATES_LOCK:
             _ESTIMATES[key] = estimate
             while len(_ESTIMATES) > _ESTIMATES_MAX:

@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -211,3 +212,91 @@ def test_preprocess_does_no_io_and_imports_no_service_layer():
     )
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO, check=True)
     assert done.stdout.strip() == ""
+
+
+class _Store:
+    """An in-memory store as :func:`services.preprocess.pipeline.use_store` takes one (the workers' is a folder)."""
+
+    def __init__(self):
+        self.kept = {}
+        self.made = []
+
+    def get_or_make(self, kind, key, make):
+        if (kind, key) not in self.kept:
+            self.made.append(kind)
+            self.kept[kind, key] = {k: np.array(v) for k, v in make().items()}  # copies, as a file would give
+        return self.kept[kind, key]
+
+
+@pytest.fixture
+def store():
+    from services.preprocess import pipeline
+
+    s = _Store()
+    previous = pipeline.use_store(s)
+    pipeline._LOOKUPS.clear()
+    pipeline._ESTIMATES.clear()
+    yield s
+    pipeline.use_store(previous)
+    pipeline._LOOKUPS.clear()
+    pipeline._ESTIMATES.clear()
+
+
+def test_a_process_that_loads_the_lookup_and_empty_scene_gives_the_same_results(one_person, store):
+    """What another process made and kept is loaded (a new process: memos empty), and the results are the ones
+    made here without a store; a change of the grid or the configuration is not found."""
+    from services.preprocess import pipeline
+
+    config = PreprocessConfig(chunk_frames=4, warmup_frames=2, seed_median_frames=5)
+    idx = list(range(one_person.n_frames))
+    pipeline.use_store(None)
+    made = _run(one_person, config, backgrounds=False)
+    lookup = pipeline.lookup_for(one_person.rig, config)
+    pipeline.use_store(store)
+    pipeline._LOOKUPS.clear()
+    pipeline._ESTIMATES.clear()
+    pipeline.prepare(one_person.read_frame, one_person.rig, idx, config)  # the process that makes them
+    assert store.made == ["lookup", "empty_scene"]
+    pipeline._LOOKUPS.clear()
+    pipeline._ESTIMATES.clear()
+    loaded = _run(one_person, config, backgrounds=False)  # another process, which loads them
+    assert store.made == ["lookup", "empty_scene"]
+    again = pipeline.lookup_for(one_person.rig, config)
+    assert again is not lookup
+    for name in ("pixel", "offsets", "seen", "block_rects", "block_seen"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(lookup, name))
+        assert not getattr(again, name).flags.writeable
+    assert again.shapes == lookup.shapes and again.cameras == lookup.cameras and again.block == lookup.block
+    np.testing.assert_array_equal(again.grid.origin, lookup.grid.origin)
+    assert (again.grid.shape, again.grid.voxel_size) == (lookup.grid.shape, lookup.grid.voxel_size)
+    for a, b in zip(made, loaded, strict=True):
+        assert len(a.people) == len(b.people) and len(a.people) > 0
+        for pa, pb in zip(a.people, b.people, strict=True):
+            np.testing.assert_array_equal(pa.position, pb.position)
+        for cam in one_person.rig.names:
+            np.testing.assert_array_equal(a.foreground[cam], b.foreground[cam])
+    # another chunk size finds the same estimate; another seed parameter or grid does not
+    pipeline._ESTIMATES.clear()
+    pipeline.prepare(one_person.read_frame, one_person.rig, idx, replace(config, chunk_frames=3))
+    assert store.made == ["lookup", "empty_scene"]
+    pipeline.prepare(one_person.read_frame, one_person.rig, idx, replace(config, seed_median_frames=4))
+    assert store.made == ["lookup", "empty_scene", "empty_scene"]
+    pipeline.prepare(one_person.read_frame, one_person.rig, idx, replace(config, voxel_size_m=0.06))
+    assert store.made == ["lookup", "empty_scene", "empty_scene", "lookup", "empty_scene"]
+
+
+def test_a_stored_entry_that_does_not_fit_is_made_again(one_person, store):
+    from services.preprocess import pipeline
+    from services.preprocess.grid import lookup_from_arrays
+
+    config = PreprocessConfig(chunk_frames=4, warmup_frames=2, seed_median_frames=5)
+    made = pipeline.lookup_for(one_person.rig, config)
+    for key in list(store.kept):
+        store.kept[key] = {**store.kept[key], "seen": store.kept[key]["seen"][:-1]}
+    pipeline._LOOKUPS.clear()
+    again = pipeline.lookup_for(one_person.rig, config)
+    np.testing.assert_array_equal(again.seen, made.seen)
+    with pytest.raises(ValueError, match="seen must be uint16"):
+        lookup_from_arrays(next(iter(store.kept.values())))
+    with pytest.raises(ValueError, match="needs the array 'pixel'"):
+        lookup_from_arrays({k: v for k, v in next(iter(store.kept.values())).items() if k != "pixel"})
