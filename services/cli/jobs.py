@@ -24,7 +24,9 @@ def register(sub: Any) -> None:
             "Store the sequence, create a job, run it on Celery workers (a local pool using all cores is started "
             "and stopped unless --workers 0), show progress, and write the result JSON. Uses the embedded default "
             "(SQLite database and broker under POSETRELLIS_HOME) unless POSETRELLIS_DATABASE_URL / "
-            "POSETRELLIS_BROKER_URL point elsewhere."
+            "POSETRELLIS_BROKER_URL point elsewhere. The voxel lookup and the empty-scene estimate of the "
+            "sequence are made while the pool starts and kept in POSETRELLIS_HOME/cache, where the next run on "
+            "the same rig or sequence finds them (POSETRELLIS_WARM_CACHE=0: not kept)."
         ),
     )
     r.add_argument("sequence", metavar="SEQUENCE", help="sequence directory or .zip / .tar.gz of one")

@@ -68,3 +68,28 @@ def test_a_stopping_worker_beats_until_its_pool_has_finished(tmp_path, monkeypat
     finally:
         worker_shutdown.disconnect(step._finish)
         get_settings.cache_clear()
+
+
+def test_a_local_pool_stops_cleanly_and_exits_at_once(tmp_path, monkeypatch):
+    """A real local pool (as ``posetrellis run`` starts it, with POSETRELLIS_EXIT_AT_SHUTDOWN): its warm shutdown
+    still ends with its row removed from the workers table (the last thing it does), and it exits with 0."""
+    from services.cli.jobs import start_local_workers, stop_local_workers, wait_ready
+    from services.persistence.db import transaction
+    from services.persistence.models import Worker
+    from services.persistence.schema import upgrade_database
+    from services.settings import Settings
+
+    settings = Settings(home=tmp_path / "home")
+    settings.ensure_home()
+    upgrade_database(settings.database_url)
+    proc, log = start_local_workers(settings, 1)
+    try:
+        wait_ready(proc, log)
+        with transaction(settings.database_url) as s:
+            assert [w.name for w in s.query(Worker)] != []
+    finally:
+        stop_local_workers(proc)
+    assert proc.returncode == 0, log.read_text()[-2000:]
+    with transaction(settings.database_url) as s:
+        assert s.query(Worker).count() == 0
+    assert "Warm shutdown" in log.read_text()

@@ -217,13 +217,26 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     assert sorted(s["chunk"] for s in spans if s["kind"] == "detect") == [0, 1]
     assert sum(s["frames"] for s in spans if s["kind"] == "trajectory") == FRAMES
     assert all(marks["enqueued"] <= s["start"] <= s["end"] <= marks["job done"] for s in spans)
-    assert marks["job done"] <= marks["pool stopped"] <= marks["result written"] and len(timeline["use"]) == 2
+    # the result is written as soon as the job is done, while the pool stops
+    assert marks["job done"] <= marks["result written"] <= marks["pool stopped"] and len(timeline["use"]) == 2
+    assert marks["enqueued"] <= marks["prepared"] <= marks["job done"]
     doc = json.loads(out.read_text())
     assert doc["config"]["preprocess"]["chunk_frames"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
-    assert (tmp_path / "home" / "posetrellis.db").exists() and (tmp_path / "home" / "broker.db").exists()
+    home = tmp_path / "home"
+    assert (home / "posetrellis.db").exists() and (home / "broker.db").exists()
+    # the voxel lookup and the empty scene, made once, kept for the next pool
+    kept = {kind: list((home / "cache" / kind).glob("*.npz")) for kind in ("lookup", "empty_scene")}
+    assert [len(v) for v in kept.values()] == [1, 1]
     with open_sequence(scene) as seq:
         reference = run_direct(seq, job_config("single", chunk_size=10))
     assert comparable(doc) == comparable(reference)
+    # a second run loads them (the command, the pool's warm-up or its chunks): the same result, nothing made again
+    inodes = {p: p.stat().st_ino for v in kept.values() for p in v}  # an entry made again is a new file
+    done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=400)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert comparable(json.loads(out.read_text())) == comparable(reference)
+    assert {p: p.stat().st_ino for v in kept.values() for p in v} == inodes
+    assert [len(list((home / "cache" / kind).glob("*.npz"))) for kind in kept] == [1, 1]
 
 
 @pytest.mark.parametrize(
