@@ -65,6 +65,15 @@ def register(sub: Any) -> None:
         help="fitted verification likelihoods (posetrellis fit likelihoods); default the packaged fit",
     )
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument(
+        "--set",
+        metavar="SECTION.KEY=VALUE",
+        action="append",
+        default=[],
+        help="override one parameter of the job's configuration, as the API's overrides do (for example "
+        "preprocess.bgs_scale=0.25 or temporal.predictions=100; VALUE is JSON, else a string); repeatable; "
+        "stored with the result",
+    )
     r.add_argument("--timeout", type=float, default=None, help="give up after this many seconds")
     r.add_argument(
         "--timeline",
@@ -228,6 +237,7 @@ def stop_local_workers(proc: subprocess.Popen[bytes], signalled: bool = False) -
 def _run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from services.cli.options import dotted_overrides
     from services.io.files import write_json
     from services.jobs import status as job_status
     from services.jobs import submit
@@ -242,11 +252,13 @@ def _run(args: argparse.Namespace) -> int:
     if args.workers < 0:
         raise CliError(f"--workers must be 0 or more, got {args.workers}")
     marks = _Marks()
+    overrides = dotted_overrides(args.set)
 
     def configure(chunk_size: int | None) -> Any:
         try:
             return resolve_config(
                 args.config,
+                overrides,
                 seed=args.seed,
                 chunk_size=chunk_size,
                 library=args.library,

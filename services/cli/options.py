@@ -36,6 +36,25 @@ def parse_sets(items: list[str], into: dict[str, Any] | None = None) -> dict[str
     return out
 
 
+def dotted_overrides(items: list[str]) -> dict[str, Any]:
+    """``--set SECTION.KEY=VALUE`` items as a job configuration's nested overrides
+    (``preprocess.bgs_scale=0.25`` -> ``{"preprocess": {"bgs_scale": 0.25}}``; a KEY without a section, such
+    as ``keep_candidates=50``, is a top-level one). The sections and keys are checked by
+    :func:`services.pipeline.config.job_config`, which names a wrong one."""
+    out: dict[str, Any] = {}
+    for key, value in parse_sets(items).items():
+        section, dot, name = key.partition(".")
+        if not section or (dot and not name):
+            raise CliError(f"--set expects SECTION.KEY=VALUE (for example preprocess.bgs_scale=0.25), got {key!r}")
+        if not dot:
+            out[section] = value
+        elif not isinstance(out.setdefault(section, {}), dict):
+            raise CliError(f"--set sets {section!r} both whole and by its keys")
+        else:
+            out[section][name] = value
+    return out
+
+
 def counts(text: str, what: str) -> list[int]:
     """Comma-separated whole numbers of at least 1 (``--workers 1,2``), refused with a line naming ``what``."""
     try:

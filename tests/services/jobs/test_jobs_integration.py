@@ -203,6 +203,8 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
         "2",
         "--chunk-size",
         "10",
+        "--set",
+        "preprocess.warmup_frames=5",
         "--timeout",
         "300",
         "--timeline",
@@ -220,26 +222,32 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     assert marks["job done"] <= marks["pool stopped"] <= marks["result written"] and len(timeline["use"]) == 2
     doc = json.loads(out.read_text())
     assert doc["config"]["preprocess"]["chunk_frames"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
+    assert doc["config"]["preprocess"]["warmup_frames"] == 5  # --set, stored with the result
     assert (tmp_path / "home" / "posetrellis.db").exists() and (tmp_path / "home" / "broker.db").exists()
     with open_sequence(scene) as seq:
-        reference = run_direct(seq, job_config("single", chunk_size=10))
+        reference = run_direct(seq, job_config("single", {"preprocess": {"warmup_frames": 5}}, chunk_size=10))
     assert comparable(doc) == comparable(reference)
 
 
 @pytest.mark.parametrize(
-    ("config", "says"),
-    [("st-det-pred", "needs an exemplar library"), ("papf", "has no groundtruth_angles.json")],
+    ("config", "says", "extra"),
+    [
+        ("st-det-pred", "needs an exemplar library", []),
+        ("papf", "has no groundtruth_angles.json", []),
+        ("single", "preprocess.bgs_scale", ["--set", "preprocess.bgs_scale=2"]),
+        ("single", "unknown configuration parameter(s): bgs_scale", ["--set", "bgs_scale=0.25"]),
+    ],
 )
-def test_run_refuses_a_configuration_without_what_it_needs(tmp_path, scene, config, says):
+def test_run_refuses_a_configuration_without_what_it_needs(tmp_path, scene, config, says, extra):
     env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
     for key in ("POSETRELLIS_DATABASE_URL", "POSETRELLIS_BROKER_URL"):
         env.pop(key, None)
     out = tmp_path / "r.json"
-    cmd = [sys.executable, "-m", "services.cli", "run", str(scene), "--config", config, "--out", str(out)]
+    cmd = [sys.executable, "-m", "services.cli", "run", str(scene), "--config", config, "--out", str(out), *extra]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     line = done.stderr.strip()
-    assert line.count("\n") == 0 and says in line and config in line, line
+    assert line.count("\n") == 0 and says in line and (extra or config in line), line
     assert not out.exists()
 
 
