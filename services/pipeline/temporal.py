@@ -121,21 +121,23 @@ def adapt_texture(
     images: ImagesFn,
 ) -> TrackTexture:
     """One frame's adaptation of a track's texture (after the frame joined the trellis and ``texture``
-    remembered it): per part group, the best of the optimal trajectory's last poses above the threshold
-    (:func:`services.texture.choose_frames`) gives its texels' measurements; every texel's filter steps."""
+    remembered it): per part group, the best above the threshold (:func:`services.texture.choose_frames`)
+    of the optimal trajectory's ``texture.history`` poses ending ``texture.settle_frames`` frames back gives
+    its texels' measurements; every texel's filter steps."""
     tx = config.texture
     best = best_nodes(window)
     where = {int(f): k for k, f in enumerate(window.frames)}
-    H, G = len(texture.frames), len(GROUP_NAMES)
+    # the remembered frames at least settle_frames behind the newest (all of them at 0)
+    H, G = max(len(texture.frames) - tx.settle_frames, 0), len(GROUP_NAMES)
     ll = np.full((H, G), -np.inf)
     picked: list[tuple[int, int]] = []
-    for h, f in enumerate(texture.frames):
+    for h, f in enumerate(texture.frames[:H]):
         k = where.get(int(f))
         node = int(best[k]) if k is not None else -1
         picked.append((-1 if k is None else k, node))
         if node >= 0 and node < len(texture.part_ll[h]):
             ll[h] = texture.part_ll[h][node]
-    chosen = choose_frames(ll, texture.thresholds, texture.frames, texture.last_adapted)
+    chosen = choose_frames(ll, texture.thresholds[:H], texture.frames[:H], texture.last_adapted)
     z = np.zeros_like(texture.mean)
     seen = np.zeros(len(grid), dtype=bool)
     group = grid.group
@@ -255,7 +257,7 @@ def temporal_step(
         if textured and grid is not None and images is not None and window is not None:
             texture = texture if texture is not None else TrackTexture.empty(len(grid))
             thresholds = part_thresholds(config.likelihoods.parts, len(obs or ()), config.texture.adapt_quantile)
-            texture = texture.remember(index, np.concatenate(part_ll), thresholds, config.texture.history)
+            texture = texture.remember(index, np.concatenate(part_ll), thresholds, config.texture.remembered)
             texture = adapt_texture(texture, window, grid, config, rig, images)
         choice = None
         if window is not None and len(nodes):
@@ -283,7 +285,7 @@ def temporal_step(
             # no evidence of the person: nothing to adapt from in this frame, but the filters age
             G = len(GROUP_NAMES)
             texture = texture.remember(
-                index, np.full((len(gap_nodes), G), -np.inf), np.full(G, np.inf), config.texture.history
+                index, np.full((len(gap_nodes), G), -np.inf), np.full(G, np.inf), config.texture.remembered
             )
             texture = adapt_texture(texture, window, grid, config, rig, images)
         updated[tid] = replace(t, window=window, texture=texture)
@@ -367,13 +369,13 @@ class TemporalStage:
         self._images: dict[int, dict[str, NDArray[np.uint8]]] = {}
 
     def images(self, index: int) -> dict[str, NDArray[np.uint8]]:
-        """A frame's images (camera name to image), the last ``texture.history + 1`` frames read kept."""
+        """A frame's images (camera name to image), the last ``texture.remembered + 1`` frames read kept."""
         if index not in self._images:
             if self.read_frame is None:
                 raise ValueError("this stage was given no images")
             read = self.read_frame
             self._images[index] = {name: np.asarray(read(name, index)) for name in self.rig.names}
-            while len(self._images) > self.config.texture.history + 1:
+            while len(self._images) > self.config.texture.remembered + 1:
                 del self._images[min(self._images)]
         return self._images[index]
 

@@ -1,6 +1,7 @@
 """When and from which pose a body part's texture is adapted (section 3.7).
 
-Per track, the optimal trajectory's last ``history`` poses (the paper's five) are candidates. For each part
+Per track, the optimal trajectory's last ``history`` poses (the paper's five; with ``settle_frames`` the
+``history`` poses ending that many frames back) are candidates. For each part
 group (torso and head, left arm, right arm: :data:`services.body.model.PART_GROUPS`) the pose whose part
 matches the shape best (the per-part log-likelihood per observation, from the fitted per-part gammas) is
 chosen, provided its fit is at least the threshold: the log-likelihood, per observation, of the

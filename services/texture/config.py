@@ -28,7 +28,13 @@ class TextureConfig:
         A camera samples a texel only where the cosine between its surface normal and the ray to the camera
         is at least this (grazing views smear colours).
     history : int
-        Adaptation looks at the optimal trajectory's last this many poses (the paper's five).
+        Adaptation looks at this many poses of the optimal trajectory (the paper's last five).
+    settle_frames : int
+        How many frames behind the trellis's newest frame those poses end: 0 (the paper) takes the last
+        ``history`` on-line poses; ``s`` takes the ``history`` poses ending ``s`` frames back, which ``s``
+        later frames of evidence have settled (a track's first on-line poses are often the pose turned by
+        180 degrees, which the trellis leaves a few frames later; a texture acquired from them holds the
+        trajectory there). The frame's images are read again for it.
     adapt_quantile : float
         A part adapts from a pose whose part fits at least as well as this quantile of the true pose's fit
         on the training data (the fitted per-part gammas; 0.5: as well as the median true pose).
@@ -48,6 +54,7 @@ class TextureConfig:
     occlusion_tolerance_m: float = 0.01
     min_cos: float = 0.2
     history: int = 5
+    settle_frames: int = 0
     adapt_quantile: float = 0.5
     process_var: float = 1e-4
     measurement_var: float = 4e-4
@@ -60,9 +67,15 @@ class TextureConfig:
         need(self, self.occlusion_tolerance_m > 0, "occlusion_tolerance_m", "positive")
         need(self, 0 <= self.min_cos < 1, "min_cos", "in [0, 1)")
         need(self, self.history >= 1, "history", "a positive integer")
+        need(self, self.settle_frames >= 0, "settle_frames", ">= 0")
         need(self, 0 < self.adapt_quantile < 1, "adapt_quantile", "in (0, 1)")
         need(self, self.process_var >= 0, "process_var", ">= 0")
         need(self, self.measurement_var > 0, "measurement_var", "positive")
+
+    @property
+    def remembered(self) -> int:
+        """Frames a track's texture state remembers: the candidates and the frames that settle them."""
+        return self.history + self.settle_frames
 
     def to_dict(self) -> dict[str, Any]:
         return to_mapping(self)

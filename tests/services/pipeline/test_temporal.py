@@ -294,3 +294,57 @@ def test_st_det_pred_adapts_texture_and_a_resumed_stage_gives_the_same_answers(t
     got = with_smoothed([a for s in steps for a in s.frame.answers], smoothed)
     key = lambda a: (a.frame_index, a.person_id, a.online.error_cm, a.log_likelihood)  # noqa: E731
     assert [key(a) for a in got] == [key(a) for a in expected]
+
+
+def test_st_det_pred_with_settle_frames_adapts_only_from_frames_that_later_frames_settled(tmp_path, tiny_library_path):
+    """``texture.settle_frames``: a part's texture is adapted only from poses at least that many frames
+    behind the trellis's newest frame (never in a track's first frames), still adapting later on; the
+    texture state remembers the candidates and the frames settling them through a checkpoint."""
+    from pathlib import Path
+
+    from services.hypotheses import load_library
+    from services.io.sequence import open_sequence
+    from services.pipeline.config import LibraryRef, job_chunks
+    from services.pipeline.frames import sequence_backgrounds
+    from services.pipeline.stages import detect_chunk
+    from tests.helpers.scenes import write_scene
+
+    settle = 3
+    root = write_scene(Path(tmp_path) / "walk", n_frames=10, people=1, seed=2)
+    lib = load_library(tiny_library_path)
+    over = {
+        "preprocess": {"warmup_frames": 3, "seed_median_frames": 6},
+        "verify": {"max_hypotheses": 40},
+        "temporal": {"predictions": 10, "window": 8},
+        "texture": {"adapt_quantile": 0.99, "settle_frames": settle, "history": 2},
+    }
+    config = job_config("st-det-pred", over, chunk_size=5, library=LibraryRef(str(tiny_library_path), lib.content_hash))
+    assert config.texture.remembered == 2 + settle
+    with open_sequence(root) as seq:
+        backgrounds = sequence_backgrounds(seq)
+        obs = [
+            o
+            for chunk in job_chunks(seq.indices, config)
+            for o in detect_chunk(seq.read_frame, seq.rig, chunk, seq.indices, config, backgrounds, lib)
+        ]
+        stage = stage_two(config, seq.rig, seq.groundtruth.people, read_frame=seq.read_frame)
+        assert isinstance(stage, TemporalStage)
+        adapted_at: list[tuple[int, int]] = []  # (newest frame, frame adapted from)
+        seen: dict[int, int] = {}
+        for o in obs:
+            stage.step(o)
+            for t in stage.state.tracks:
+                if t.texture is None:
+                    continue
+                first = seen.setdefault(t.id, int(o.index))
+                assert len(t.texture.frames) <= config.texture.remembered
+                if int(o.index) - first < settle:
+                    assert t.texture.adaptations == 0 and not t.texture.known.any(), "adapted before settling"
+                adapted_at += [(int(o.index), int(f)) for f in t.texture.last_adapted if f >= 0]
+        assert adapted_at, "never adapted"
+        assert all(newest - f >= settle for newest, f in adapted_at), adapted_at
+        back = decode_temporal_state(encode_temporal_state(stage.state))
+        for a, b in zip(back.tracks, stage.state.tracks, strict=True):
+            if b.texture is not None:
+                assert a.texture is not None and len(a.texture.part_ll) == len(b.texture.part_ll)
+                np.testing.assert_array_equal(a.texture.frames, b.texture.frames)
