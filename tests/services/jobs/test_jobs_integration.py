@@ -203,6 +203,8 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
         "2",
         "--chunk-size",
         "10",
+        "--set",
+        "preprocess.warmup_frames=5",
         "--timeout",
         "300",
         "--timeline",
@@ -222,13 +224,14 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     assert marks["enqueued"] <= marks["prepared"] <= marks["job done"]
     doc = json.loads(out.read_text())
     assert doc["config"]["preprocess"]["chunk_frames"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
+    assert doc["config"]["preprocess"]["warmup_frames"] == 5  # --set, stored with the result
     home = tmp_path / "home"
     assert (home / "posetrellis.db").exists() and (home / "broker.db").exists()
     # the voxel lookup and the empty scene, made once, kept for the next pool
     kept = {kind: list((home / "cache" / kind).glob("*.npz")) for kind in ("lookup", "empty_scene")}
     assert [len(v) for v in kept.values()] == [1, 1]
     with open_sequence(scene) as seq:
-        reference = run_direct(seq, job_config("single", chunk_size=10))
+        reference = run_direct(seq, job_config("single", {"preprocess": {"warmup_frames": 5}}, chunk_size=10))
     assert comparable(doc) == comparable(reference)
     # a second run loads them (the command, the pool's warm-up or its chunks): the same result, nothing made again
     inodes = {p: p.stat().st_ino for v in kept.values() for p in v}  # an entry made again is a new file
@@ -240,19 +243,24 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
 
 
 @pytest.mark.parametrize(
-    ("config", "says"),
-    [("st-det-pred", "needs an exemplar library"), ("papf", "has no groundtruth_angles.json")],
+    ("config", "says", "extra"),
+    [
+        ("st-det-pred", "needs an exemplar library", []),
+        ("papf", "has no groundtruth_angles.json", []),
+        ("single", "preprocess.bgs_scale", ["--set", "preprocess.bgs_scale=2"]),
+        ("single", "unknown configuration parameter(s): bgs_scale", ["--set", "bgs_scale=0.25"]),
+    ],
 )
-def test_run_refuses_a_configuration_without_what_it_needs(tmp_path, scene, config, says):
+def test_run_refuses_a_configuration_without_what_it_needs(tmp_path, scene, config, says, extra):
     env = dict(os.environ, POSETRELLIS_HOME=str(tmp_path / "home"))
     for key in ("POSETRELLIS_DATABASE_URL", "POSETRELLIS_BROKER_URL"):
         env.pop(key, None)
     out = tmp_path / "r.json"
-    cmd = [sys.executable, "-m", "services.cli", "run", str(scene), "--config", config, "--out", str(out)]
+    cmd = [sys.executable, "-m", "services.cli", "run", str(scene), "--config", config, "--out", str(out), *extra]
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=120)
     assert done.returncode == 2
     line = done.stderr.strip()
-    assert line.count("\n") == 0 and says in line and config in line, line
+    assert line.count("\n") == 0 and says in line and (extra or config in line), line
     assert not out.exists()
 
 
