@@ -179,3 +179,20 @@ def test_a_failure_reason_names_no_server_folder(tmp_path):
     )
     assert str(tmp_path) not in public
     assert runners.public_reason("no path here", settings) == "no path here"
+
+
+def test_the_warm_cache_is_kept_under_home_unless_turned_off(tmp_path, monkeypatch):
+    from services.io.warm_cache import ArrayCache
+    from services.preprocess import pipeline
+
+    previous = pipeline.use_store(None)
+    try:
+        monkeypatch.setenv("POSETRELLIS_WARM_CACHE", "0")
+        assert runners.use_warm_cache(Settings(home=tmp_path)) is False
+        assert pipeline.use_store(None) is None
+        monkeypatch.delenv("POSETRELLIS_WARM_CACHE")
+        assert runners.use_warm_cache(Settings(home=tmp_path)) is True
+        store = pipeline.use_store(None)
+        assert isinstance(store, ArrayCache) and store.folder == tmp_path / "cache" and len(store.salt) == 40
+    finally:
+        pipeline.use_store(previous)
