@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
+import numpy as np
+
 from services.validation import check_fields, from_mapping, need, to_mapping
 
 
@@ -29,6 +31,16 @@ class TemporalConfig:
         Error of a hypothesis's angles, degrees: the change between two hypotheses is the true change
         (Eq. 10) plus both their errors (:func:`services.temporal.trellis.between_hypotheses`).
         Chosen on training sequences.
+    hypothesis_angle_std_by_dof_deg : tuple of 13 floats or None
+        Error of a hypothesis's angles per pose component (the order of
+        :data:`services.body.model.POSE_NAMES`), degrees; replaces ``hypothesis_angle_std_deg`` when
+        given (None: that one value for every angle). The default is three times the error measured on
+        three ``train`` sequences with the default library (the root-mean-square angle error of each
+        person-frame's verified hypothesis closest to the truth, :func:`services.temporal.diagnose.closest_errors`;
+        the factor chosen on the same sequences among 1, 2, 3 and 4, docs/temporal.md). The components
+        differ tenfold (a torso's bend is seen well, an upper arm's twist hardly at all), so one value for
+        all of them charges the unseen ones' jitter as motion and the trellis follows the smoothest
+        trajectory, not the images.
     hypothesis_root_std_m : float
         Error of a hypothesis's root, metres.
     body_frame_root : bool
@@ -59,6 +71,21 @@ class TemporalConfig:
     predictions: int = 200
     transition_weight: float = 1.0
     hypothesis_angle_std_deg: float = 10.0
+    hypothesis_angle_std_by_dof_deg: tuple[float, ...] | None = (
+        84.0,
+        16.0,
+        7.0,
+        132.0,
+        117.0,
+        196.0,
+        160.0,
+        131.0,
+        122.0,
+        200.0,
+        182.0,
+        16.0,
+        60.0,
+    )
     hypothesis_root_std_m: float = 0.04
     body_frame_root: bool = True
     transition_floor: float | None = None
@@ -74,6 +101,13 @@ class TemporalConfig:
         need(self, self.predictions >= 0, "predictions", "a non-negative integer")
         need(self, self.transition_weight > 0, "transition_weight", "positive")
         need(self, self.hypothesis_angle_std_deg >= 0, "hypothesis_angle_std_deg", "non-negative")
+        v = self.hypothesis_angle_std_by_dof_deg
+        need(
+            self,
+            v is None or (len(v) == 13 and all(np.isfinite(x) and x >= 0 for x in v)),
+            "hypothesis_angle_std_by_dof_deg",
+            "13 non-negative numbers (degrees, one per pose component) or null",
+        )
         need(self, self.hypothesis_root_std_m >= 0, "hypothesis_root_std_m", "non-negative")
         need(self, self.detection_root_std_m > 0, "detection_root_std_m", "positive")
         need(self, self.max_gap_frames >= 0, "max_gap_frames", "a non-negative integer")

@@ -105,26 +105,48 @@ class TrackWindow:
         return Nodes.empty()
 
 
+ARM_DOFS = ((3, 4, 5, 6), (7, 8, 9, 10))
+"""The left and the right arm's pose indices (shoulder phi, theta, psi, elbow theta): one Gaussian serves both."""
+GROUP_DOFS = {"torso": (0, 1, 2), "head": (11, 12)}
+"""The pose indices of the other angle groups of Eq. 10."""
+
+
+def hypothesis_angle_variances(config: TemporalConfig) -> dict[str, FloatArray]:
+    """Each angle group's per-component variance of a hypothesis's error, radians squared.
+
+    :attr:`TemporalConfig.hypothesis_angle_std_by_dof_deg` when given (the arms' two variances
+    averaged: both arms share one Gaussian), else :attr:`TemporalConfig.hypothesis_angle_std_deg` for
+    every angle.
+    """
+    if config.hypothesis_angle_std_by_dof_deg is None:
+        e = float(np.deg2rad(config.hypothesis_angle_std_deg) ** 2)
+        return {"torso": np.full(3, e), "head": np.full(2, e), "arm": np.full(4, e)}
+    v = np.deg2rad(np.asarray(config.hypothesis_angle_std_by_dof_deg, dtype=np.float64)) ** 2
+    out = {g: v[list(d)] for g, d in GROUP_DOFS.items()}
+    out["arm"] = 0.5 * (v[list(ARM_DOFS[0])] + v[list(ARM_DOFS[1])])
+    return out
+
+
 def between_hypotheses(motion: MotionModel, frames_apart: int, config: TemporalConfig) -> MotionModel:
     """The motion model for the change between two *hypotheses* ``frames_apart`` frames apart.
 
     Eq. 10 describes the change of the true pose. A hypothesis is the true pose plus its own error
     (the library's discretisation, the verification's choice), so the change between two hypotheses
     is the true change plus two independent errors: each group's covariance gains
-    ``2 sigma_e^2`` on its diagonal, with ``sigma_e`` :attr:`TemporalConfig.hypothesis_angle_std_deg`
-    (angles) and :attr:`TemporalConfig.hypothesis_root_std_m` (root). Without it, a hypothesis a
-    degree off its neighbour costs thousands of nats and the trellis follows whichever
-    trajectory is smoothest, not the one the images support.
+    ``2 sigma_e^2`` on its diagonal, with ``sigma_e`` the angles' errors
+    (:func:`hypothesis_angle_variances`) and :attr:`TemporalConfig.hypothesis_root_std_m` (root).
+    Without it, a hypothesis a degree off its neighbour costs thousands of nats and the trellis
+    follows whichever trajectory is smoothest, not the one the images support.
     """
     m = motion.scaled(frames_apart)
-    e_angle = np.deg2rad(config.hypothesis_angle_std_deg) ** 2
+    e_angle = hypothesis_angle_variances(config)
     e_root = config.hypothesis_root_std_m**2
-    if e_angle == 0 and e_root == 0:
+    if e_root == 0 and all(not np.any(v) for v in e_angle.values()):
         return m
     groups = {}
     for name, g in m.groups.items():
-        e = e_root if name == "root" else e_angle
-        groups[name] = Gaussian(g.mean, g.cov + 2.0 * e * np.eye(g.mean.shape[0]), g.n)
+        e = np.full(g.mean.shape[0], e_root) if name == "root" else e_angle[name]
+        groups[name] = Gaussian(g.mean, g.cov + 2.0 * np.diag(e), g.n)
     body = m.root_body
     if body is not None:
         body = Gaussian(body.mean, body.cov + 2.0 * e_root * np.eye(2), body.n)
