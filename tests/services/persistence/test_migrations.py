@@ -50,3 +50,55 @@ def test_upgrade_and_downgrade_on_empty_sqlite(tmp_path):
 def test_upgrade_and_downgrade_on_empty_postgresql():
     with fresh_pg_database() as url:
         check_round_trip(url)
+
+
+def check_old_temporal_configs_keep_their_angle_error(url: str) -> None:
+    """Revision 0010: a job stored before the per-component hypothesis errors gets the key as null (it ran
+    with the single angle error) and reads back so; a job that has the key, or has no temporal section,
+    is left as it was; downgrade removes only the null the upgrade wrote."""
+    from sqlalchemy import select, update
+
+    from services.persistence import repositories as repo
+    from services.persistence.db import dispose_engines, transaction
+    from services.persistence.models import Job
+    from services.pipeline.config import PipelineConfig, job_config
+    from tests.services.persistence.test_repositories import stored
+
+    cfg = alembic_config(url)
+    command.upgrade(cfg, "0009")
+    old = job_config("s-det").to_dict()
+    del old["temporal"]["hypothesis_angle_std_by_dof_deg"]
+    new = job_config("s-det", {"temporal": {"hypothesis_angle_std_by_dof_deg": [5.0] * 13}}).to_dict()
+    single = {"name": "single"}
+    ids = []
+    with transaction(url) as s:
+        rec = repo.get_or_create_sequence(s, stored())
+        for doc in (old, new, single):
+            ids.append(repo.create_job(s, rec, doc["name"], {}, [(0, 19)], 20).id)
+        for job_id, doc in zip(ids, (old, new, single), strict=True):
+            s.execute(update(Job).where(Job.id == job_id).values(config=doc))
+    dispose_engines()
+    command.upgrade(cfg, "head")
+    with transaction(url) as s:
+        got = dict(s.execute(select(Job.id, Job.config)).all())
+    dispose_engines()
+    assert got[ids[0]]["temporal"]["hypothesis_angle_std_by_dof_deg"] is None
+    kept = {k: v for k, v in got[ids[0]]["temporal"].items() if k != "hypothesis_angle_std_by_dof_deg"}
+    assert kept == old["temporal"]
+    assert PipelineConfig.from_dict(got[ids[0]]).temporal.hypothesis_angle_std_by_dof_deg is None
+    assert got[ids[1]] == new and got[ids[2]] == single
+    command.downgrade(cfg, "0009")
+    with transaction(url) as s:
+        back = dict(s.execute(select(Job.id, Job.config)).all())
+    dispose_engines()
+    assert back[ids[0]] == old and back[ids[1]] == new and back[ids[2]] == single
+
+
+def test_jobs_stored_before_the_per_component_errors_keep_their_angle_error_on_sqlite(tmp_path):
+    check_old_temporal_configs_keep_their_angle_error(f"sqlite:///{tmp_path / 'db.sqlite'}")
+
+
+@pytest.mark.integration
+def test_jobs_stored_before_the_per_component_errors_keep_their_angle_error_on_postgresql():
+    with fresh_pg_database() as url:
+        check_old_temporal_configs_keep_their_angle_error(url)
