@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 
 from services.temporal.config import TemporalConfig
 from services.temporal.list_viterbi import WindowState, best_paths, list_viterbi_step
-from services.temporal.motion import Gaussian, MotionModel
+from services.temporal.motion import HEAD, LEFT_ARM, RIGHT_ARM, TORSO, Gaussian, MotionModel
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -105,12 +105,6 @@ class TrackWindow:
         return Nodes.empty()
 
 
-ARM_DOFS = ((3, 4, 5, 6), (7, 8, 9, 10))
-"""The left and the right arm's pose indices (shoulder phi, theta, psi, elbow theta): one Gaussian serves both."""
-GROUP_DOFS = {"torso": (0, 1, 2), "head": (11, 12)}
-"""The pose indices of the other angle groups of Eq. 10."""
-
-
 def hypothesis_angle_variances(config: TemporalConfig) -> dict[str, FloatArray]:
     """Each angle group's per-component variance of a hypothesis's error, radians squared.
 
@@ -122,9 +116,8 @@ def hypothesis_angle_variances(config: TemporalConfig) -> dict[str, FloatArray]:
         e = float(np.deg2rad(config.hypothesis_angle_std_deg) ** 2)
         return {"torso": np.full(3, e), "head": np.full(2, e), "arm": np.full(4, e)}
     v = np.deg2rad(np.asarray(config.hypothesis_angle_std_by_dof_deg, dtype=np.float64)) ** 2
-    out = {g: v[list(d)] for g, d in GROUP_DOFS.items()}
-    out["arm"] = 0.5 * (v[list(ARM_DOFS[0])] + v[list(ARM_DOFS[1])])
-    return out
+    # the motion model's groups (services.temporal.motion); one Gaussian serves both arms
+    return {"torso": v[list(TORSO)], "head": v[list(HEAD)], "arm": 0.5 * (v[list(LEFT_ARM)] + v[list(RIGHT_ARM)])}
 
 
 def between_hypotheses(motion: MotionModel, frames_apart: int, config: TemporalConfig) -> MotionModel:
