@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from celery import Task
+from celery import Celery, Task
 from kombu.exceptions import OperationalError as KombuOperationalError
 from redis.exceptions import ConnectionError as RedisConnectionError
 from sqlalchemy.exc import InterfaceError, OperationalError
@@ -15,6 +15,7 @@ from sqlalchemy.exc import InterfaceError, OperationalError
 from services.jobs import library, recovery, runners, submit
 from services.jobs.queue import (
     DETECT_TASK,
+    FRAMES_QUEUE,
     LIBRARY_GROUP_TASK,
     LIBRARY_MERGE_TASK,
     LIBRARY_SHARD_TASK,
@@ -72,10 +73,20 @@ def detect_chunk(self: Task, job_id: int, chunk: int) -> int:
     return job_id
 
 
+def consumes_frames(celery_app: Celery) -> bool:
+    """Whether this worker takes stage-1 work: it consumes the frames queue (``--queues``; a worker whose
+    queues are not selected consumes every queue)."""
+    queues = celery_app.amqp.queues.consume_from
+    return not queues or FRAMES_QUEUE in queues
+
+
 @app.task(name=TRAJECTORY_TASK, bind=True, **_RETRY)
 def trajectory(self: Task, job_id: int) -> int:
-    """Stage 2 of a job, in frame order, on the trajectory queue."""
-    runners.run_trajectory(get_settings(), job_id, self.request.hostname, self.request.id)
+    """Stage 2 of a job, in frame order, on the trajectory queue; on a worker that takes no stage-1 work it
+    follows the running chunks' frames however many chunks still wait (``dedicated``)."""
+    runners.run_trajectory(
+        get_settings(), job_id, self.request.hostname, self.request.id, dedicated=not consumes_frames(self.app)
+    )
     return job_id
 
 

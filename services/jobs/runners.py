@@ -191,14 +191,24 @@ def _ready(session: Session, job_id: int, all_indices: list[int]) -> tuple[list[
     return ready, complete
 
 
-def run_trajectory(settings: Settings, job_id: int, node: str | None = None, task_id: str | None = None) -> None:
+def run_trajectory(
+    settings: Settings,
+    job_id: int,
+    node: str | None = None,
+    task_id: str | None = None,
+    dedicated: bool = False,
+) -> None:
     """Stage 2, in frame order, on the frames stage 1 has finished so far: it starts with the first chunk
     and goes on as chunks finish (each chunk that extends the finished run from the first frame sends the
     task again), overlapping stage 1. Answers are committed with a checkpoint of the stage every few
     frames, and whenever the task runs out of frames, so that a redelivered task (or the next one)
     resumes from the last checkpoint; the task that reaches the last frame finishes the job. Held by
     the delivery ``task_id`` on the worker ``node`` while it runs (another delivery meanwhile does
-    nothing; one that arrives as it stops is caught by the check under the job's lock below)."""
+    nothing; one that arrives as it stops is caught by the check under the job's lock below).
+
+    ``dedicated``: this process takes no stage-1 work (its worker consumes only the trajectory queue), so
+    waiting here for the running chunks' frames holds nothing stage 1 could use: the stage follows them while
+    its job is the only unfinished one, even with chunks still waiting for a process."""
     url = settings.database_url
     run = _Run()
     with transaction(url) as s:
@@ -260,7 +270,7 @@ def run_trajectory(settings: Settings, job_id: int, node: str | None = None, tas
                     repo.touch_trajectory(s, job_id, k)
         if complete and k >= len(all_indices):
             break
-        waited = _follow(settings, job_id, all_indices, k, run, from_k)
+        waited = _follow(settings, job_id, all_indices, k, run, from_k, dedicated)
         if waited is not None:
             ready, complete, idle = waited
             spent -= idle
@@ -311,18 +321,23 @@ FOLLOW_POLL_SECONDS = 0.1
 
 
 def _follow(
-    settings: Settings, job_id: int, all_indices: list[int], k: int, run: _Run, from_k: int
+    settings: Settings, job_id: int, all_indices: list[int], k: int, run: _Run, from_k: int, dedicated: bool = False
 ) -> tuple[list[int], bool, float] | None:
     """Wait in the task for the frames of the job's running chunks, while waiting costs nothing: the job is the
-    only unfinished one and none of its chunks waits for a process (the pool would otherwise be idle; a
-    released stage would only be sent again when the chunk ends, and the frames it stores as it goes would
-    wait for it). Returns the ready frames, whether stage 1 is over, and the seconds waited, once there are
-    frames beyond ``k`` or stage 1 is over; None at once when waiting is not free, or after waiting
-    ``stall_seconds`` for nothing (the caller then lets the stage go). The work done so far is recorded as
-    its own task run first: the wait is idle time on the timeline."""
+    only unfinished one and none of its chunks waits for a process, or (``dedicated``) this process takes no
+    stage-1 work at all (the pool would otherwise be idle; a released stage would only be sent again when the
+    chunk ends, and the frames it stores as it goes would wait for it). Returns the ready frames, whether
+    stage 1 is over, and the seconds waited, once there are frames beyond ``k`` or stage 1 is over; None at
+    once when waiting is not free, or after waiting ``stall_seconds`` for nothing (the caller then lets the
+    stage go). The work done so far is recorded as its own task run first: the wait is idle time on the
+    timeline."""
     url = settings.database_url
+
+    def free(s: Session) -> bool:
+        return repo.only_unfinished_job(s, job_id) if dedicated else repo.only_job_running_chunks(s, job_id)
+
     with transaction(url) as s:
-        if not repo.only_job_running_chunks(s, job_id):
+        if not free(s):
             return None
         run.record(s, job_id, "trajectory", None, k - from_k)
     began = time.perf_counter()
@@ -332,7 +347,7 @@ def _follow(
             ready, complete = _ready(s, job_id, all_indices)
             if len(ready) > k or complete:
                 return ready, complete, time.perf_counter() - began
-            if not repo.only_job_running_chunks(s, job_id):
+            if not free(s):
                 break
     return [], False, time.perf_counter() - began
 

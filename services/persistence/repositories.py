@@ -555,12 +555,17 @@ def release_trajectory(session: Session, job_id: int, task_id: str | None) -> No
     )
 
 
+def only_unfinished_job(session: Session, job_id: int) -> bool:
+    """Whether the job is unfinished (queued or running) and no other job is."""
+    active = ("queued", "running")
+    others = session.scalar(select(func.count()).select_from(Job).where(Job.status.in_(active), Job.id != job_id))
+    return not others and job_active(session, job_id)
+
+
 def only_job_running_chunks(session: Session, job_id: int) -> bool:
     """Whether the job is the only unfinished one and every chunk of it not done is running (none waits for a
     process, at least one runs): its trajectory stage then waits for their frames at no cost to other work."""
-    active = ("queued", "running")
-    others = session.scalar(select(func.count()).select_from(Job).where(Job.status.in_(active), Job.id != job_id))
-    if others or not job_active(session, job_id):
+    if not only_unfinished_job(session, job_id):
         return False
     statuses = set(session.scalars(select(JobChunk.status).where(JobChunk.job_id == job_id, JobChunk.status != "done")))
     return statuses == {"running"}

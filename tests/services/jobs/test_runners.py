@@ -4,6 +4,7 @@ stage 1, going on with the frames whose chunks are done, and gives the result of
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -12,7 +13,7 @@ from services.jobs import runners
 from services.jobs.configure import library_ref
 from services.persistence import repositories as repo
 from services.persistence.db import transaction
-from services.pipeline.config import job_config
+from services.pipeline.config import PipelineConfig, job_config
 from services.pipeline.run import run_direct
 from services.settings import Settings
 from tests.helpers.scenes import write_scene
@@ -101,6 +102,16 @@ def test_a_worker_warms_up_for_the_unfinished_jobs(tmp_path, scene):
         assert pipeline.lookup_for(seq.rig, job_config("single").preprocess) is lookup
 
 
+def _three_chunk_deployment(tmp_path: Path, scene: Path) -> tuple[Settings, Deployment, PipelineConfig, dict[str, Any]]:
+    """A deployment in ``tmp_path``, a configuration that cuts ``scene`` into three chunks, and its direct result."""
+    config = job_config("single", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}, chunk_size=4)
+    with open_sequence(scene) as seq:
+        reference = run_direct(seq, config)
+    settings = Settings(home=tmp_path / "home")
+    settings.ensure_home()
+    return settings, Deployment(settings, tmp_path), config, reference
+
+
 def test_the_trajectory_stage_follows_the_last_running_chunk_frame_by_frame(tmp_path, scene, monkeypatch):
     """The stage takes the frames a running chunk stores as it goes, in the same delivery, and finishes the job
     when the chunk ends; with another job waiting it lets go instead (its process may be needed)."""
@@ -109,12 +120,7 @@ def test_the_trajectory_stage_follows_the_last_running_chunk_frame_by_frame(tmp_
 
     from services.persistence.models import Job
 
-    config = job_config("single", {"preprocess": {"warmup_frames": 3, "seed_median_frames": 6}}, chunk_size=4)
-    with open_sequence(scene) as seq:
-        reference = run_direct(seq, config)
-    settings = Settings(home=tmp_path / "home")
-    settings.ensure_home()
-    dep = Deployment(settings, tmp_path)
+    settings, dep, config, reference = _three_chunk_deployment(tmp_path, scene)
     job_id = dep.submit(scene, config)
     assert runners.run_detect(settings, job_id, 0, "n@h", "d0") is True
     assert runners.run_detect(settings, job_id, 1, "n@h", "d1") is True
@@ -164,6 +170,38 @@ def test_the_trajectory_stage_follows_the_last_running_chunk_frame_by_frame(tmp_
         job = s.get(Job, job_id)
         assert (job.status, job.frames_tracked, job.trajectory_node) == ("running", 8, None)
     assert not following.is_set()
+
+
+def test_a_trajectory_process_that_takes_no_stage_one_work_follows_while_chunks_still_wait(
+    tmp_path, scene, monkeypatch
+):
+    """On a trajectory-only worker (``dedicated``) the stage waits for the frames of chunks that no process has
+    started yet; on a mixed one it lets go, since its process may be needed for them."""
+    import threading
+
+    from services.persistence.models import Job
+
+    settings, dep, config, reference = _three_chunk_deployment(tmp_path, scene)
+    job_id = dep.submit(scene, config)
+    assert runners.run_detect(settings, job_id, 0, "n@h", "d0") is True
+    monkeypatch.setattr(runners, "PROGRESS_SECONDS", 0.0)
+    # chunks 1 and 2 wait for a process: a mixed worker's stage takes chunk 0's frames and lets go
+    runners.run_trajectory(settings, job_id, "n@h", "t0")
+    with transaction(settings.database_url) as s:
+        job = s.get(Job, job_id)
+        assert (job.status, job.frames_tracked, job.trajectory_node) == ("running", 4, None)
+    # one stage-1 process runs chunks 1 and 2 one after the other while a dedicated stage follows them
+    stage_one = threading.Thread(
+        target=lambda: [runners.run_detect(settings, job_id, c, "n@h", f"d{c}") for c in (1, 2)]
+    )
+    stage_one.start()
+    runners.run_trajectory(settings, job_id, "t@h", "t1", dedicated=True)  # one delivery: to the end of the job
+    stage_one.join()
+    assert dep.job(job_id).status == "done"
+    assert comparable(dep.result(job_id)) == comparable(reference)
+    with transaction(settings.database_url) as s:
+        runs = [(r.worker, r.frames) for r in repo.task_runs(s, [job_id]) if r.kind == "trajectory"]
+    assert sum(f for _, f in runs) == 12
 
 
 def test_a_failure_reason_names_no_server_folder(tmp_path):
