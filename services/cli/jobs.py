@@ -21,12 +21,14 @@ def register(sub: Any) -> None:
         "run",
         help="estimate 3D poses in a sequence through the job pipeline and write the result JSON",
         description=(
-            "Store the sequence, create a job, run it on Celery workers (a local pool using all cores is started "
-            "and stopped unless --workers 0), show progress, and write the result JSON. Uses the embedded default "
-            "(SQLite database and broker under POSETRELLIS_HOME) unless POSETRELLIS_DATABASE_URL / "
-            "POSETRELLIS_BROKER_URL point elsewhere. The voxel lookup and the empty-scene estimate of the "
-            "sequence are made while the pool starts and kept in POSETRELLIS_HOME/cache, where the next run on "
-            "the same rig or sequence finds them (POSETRELLIS_WARM_CACHE=0: not kept)."
+            "Store the sequence, create a job, run it on Celery workers (unless --workers 0, local ones are "
+            "started and stopped: a stage-1 pool using all cores at a lower priority and one process for the "
+            "trajectory stage, which follows stage 1 frame by frame), show progress, and write the result "
+            "JSON. Uses the embedded default (SQLite database and broker under POSETRELLIS_HOME) unless "
+            "POSETRELLIS_DATABASE_URL / POSETRELLIS_BROKER_URL point elsewhere. The voxel lookup and the "
+            "empty-scene estimate of the sequence are made while the pool starts and kept in "
+            "POSETRELLIS_HOME/cache, where the next run on the same rig or sequence finds them "
+            "(POSETRELLIS_WARM_CACHE=0: not kept)."
         ),
     )
     r.add_argument("sequence", metavar="SEQUENCE", help="sequence directory or .zip / .tar.gz of one")
@@ -46,7 +48,11 @@ def register(sub: Any) -> None:
     )
     r.add_argument("--out", required=True, metavar="RESULT.json", help="where to write the result document")
     r.add_argument(
-        "--workers", type=int, default=os.cpu_count() or 1, help="local worker processes (0: use running workers)"
+        "--workers",
+        type=int,
+        default=os.cpu_count() or 1,
+        help="local stage-1 worker processes, beside one for the trajectory stage (default: all cores; 0: "
+        "use running workers)",
     )
     r.add_argument(
         "--chunk-size",
