@@ -360,6 +360,10 @@ def _run(args: argparse.Namespace) -> int:
         marks.mark("job created")
         with transaction(settings.database_url) as s:
             submit.enqueue(s, app, job_id)
+        if pools is not None:
+            # for the trajectory process, which takes no stage-1 work: it follows the first chunk's frames as they
+            # are stored instead of starting when that chunk ends
+            submit.enqueue_trajectory(app, job_id)
         marks.mark("enqueued")
         if pools is not None and use_warm_cache(settings):
             # the pool is still importing: the lookup and the empty scene are made here meanwhile and kept in
