@@ -177,8 +177,7 @@ def _ready(session: Session, job_id: int, all_indices: list[int]) -> tuple[list[
     """The frames the trajectory stage can take now: the longest run from the first frame whose stage-1
     records are stored (in frame order), and whether stage 1 is over (every chunk done)."""
     stored = set(repo.observation_indices(session, job_id))
-    job = repo.get_job(session, job_id)
-    complete = job is not None and job.stage == "trajectory"
+    complete = repo.job_stage(session, job_id) == "trajectory"
     if complete:
         missing = sorted(set(all_indices) - stored)
         if missing:

@@ -126,12 +126,15 @@ class Job(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     trajectory_enqueued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
-    trajectory_state: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    trajectory_state: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
     """The trajectory stage's checkpoint (:func:`services.io.records.encode_state`) after ``frames_tracked``
-    frames, committed with their results: a redelivered trajectory task resumes there."""
-    trajectory_blob: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    frames, committed with their results: a redelivered trajectory task resumes there. Deferred, like
+    ``trajectory_blob``: loaded only when read, not with every status look at the job."""
+    trajectory_blob: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
     """The temporal configurations' checkpoint (:func:`services.io.temporal.encode_temporal_state`), written
-    instead of ``trajectory_state`` (then null) after ``checkpoint_frames`` frames."""
+    instead of ``trajectory_state`` (then null) after ``checkpoint_frames`` frames. Megabytes for a long
+    sequence (10.5 MB after 200 frames of ``s-det-pred``): loading it with the row made each status poll cost
+    50 ms of CPU."""
     checkpoint_frames: Mapped[int | None] = mapped_column(Integer, nullable=True)
     """Frames behind the stored checkpoint (``frames_tracked`` is the progress: frames with committed
     answers; null in jobs from before the temporal stage, whose checkpoint is at ``frames_tracked``)."""

@@ -282,6 +282,11 @@ def get_job(session: Session, job_id: int) -> Job | None:
     return session.get(Job, job_id)
 
 
+def job_stage(session: Session, job_id: int) -> str | None:
+    """The job's stage (detect, trajectory or done), None when there is no such job."""
+    return session.scalar(select(Job.stage).where(Job.id == job_id))
+
+
 def list_jobs(
     session: Session,
     limit: int = 100,

@@ -329,3 +329,19 @@ def test_the_trajectory_stage_may_wait_for_running_chunks_only_when_nothing_else
         assert repo.finish_chunk(s, job_id, 1, 1.0) is True
         # stage 1 is over: nothing to wait for, and what is left is the held stage's
         assert not repo.only_job_running_chunks(s, job_id) and repo.last_work_held(s, job_id)
+
+
+def test_a_look_at_a_job_does_not_load_its_checkpoint(db_url):
+    """The checkpoint (megabytes for a long sequence) is read only by the trajectory stage that resumes from it,
+    not by every status poll; read in the same session, it is all there."""
+    from sqlalchemy import inspect
+
+    blob = bytes(range(256)) * 4096
+    with transaction(db_url) as s:
+        job_id = make_job(s).id
+        s.execute(update(Job).where(Job.id == job_id).values(trajectory_blob=blob, checkpoint_frames=5))
+    with transaction(db_url) as s:
+        job = repo.get_job(s, job_id)
+        assert {"trajectory_blob", "trajectory_state"} <= inspect(job).unloaded
+        assert (job.status, repo.job_stage(s, job_id), repo.job_stage(s, job_id + 1)) == ("queued", "detect", None)
+        assert job.trajectory_blob == blob and "trajectory_blob" not in inspect(job).unloaded
