@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from alembic import context
 
-from services.persistence.db import make_engine
+from services.persistence.db import make_engine, migration_connection
 from services.persistence.models import Base
 from services.settings import Settings
 
@@ -36,7 +36,8 @@ def run_migrations_online() -> None:
             context.run_migrations()
         return
     engine = make_engine(_url())
-    with engine.connect() as conn:
+    # on SQLite with foreign keys off while batch mode drops and recreates tables (else their rows' dependants go)
+    with migration_connection(engine) as conn:
         context.configure(connection=conn, target_metadata=target_metadata, render_as_batch=True)
         with context.begin_transaction():
             context.run_migrations()

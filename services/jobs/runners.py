@@ -219,7 +219,7 @@ def run_trajectory(
         job, seq_rec = found
         config = _config(job)
         path = seq_rec.storage_path
-        state, done = repo.trajectory_checkpoint(job)
+        state, done = repo.trajectory_checkpoint(s, job_id)
         started = job.started_at
         spent = float((job.timings or {}).get("trajectory_seconds") or 0.0)
     seq = _open(path)

@@ -8,7 +8,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import Engine, create_engine, event, text
+from sqlalchemy import Connection, Engine, create_engine, event, text
 from sqlalchemy.engine import make_url
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -43,6 +43,39 @@ def engine_for(url: str) -> Engine:
     if engine is None:
         engine = _ENGINES[url] = make_engine(url)
     return engine
+
+
+@contextmanager
+def migration_connection(engine: Engine) -> Iterator[Connection]:
+    """A connection of ``engine`` for schema migrations, in one transaction; on SQLite, foreign keys are not
+    enforced while it runs and are checked before it commits.
+
+    Alembic's batch mode changes a SQLite table by copying it to a new one and dropping the old one, and with
+    foreign keys enforced SQLite deletes the rows that refer to a dropped table (``ON DELETE CASCADE``): every
+    chunk, frame record and result of every job went with a change to ``jobs``. Alembic's documentation says
+    to turn the pragma off for batch migrations; it cannot be changed inside a transaction, hence before it.
+
+    Raises
+    ------
+    RuntimeError
+        If the migrated SQLite database has rows whose foreign keys point nowhere (nothing is committed).
+    """
+    sqlite = engine.dialect.name == "sqlite"
+    with engine.connect() as conn:
+        if sqlite:
+            conn.exec_driver_sql("PRAGMA foreign_keys=OFF")
+            conn.commit()
+        try:
+            with conn.begin():
+                yield conn
+                if sqlite:
+                    broken = conn.exec_driver_sql("PRAGMA foreign_key_check").all()
+                    if broken:
+                        raise RuntimeError(f"the migration left rows whose foreign keys point nowhere: {broken[:5]}")
+        finally:
+            if sqlite:
+                conn.exec_driver_sql("PRAGMA foreign_keys=ON")
+                conn.commit()
 
 
 _FACTORIES: dict[str, sessionmaker[Session]] = {}

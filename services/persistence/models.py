@@ -126,18 +126,6 @@ class Job(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     trajectory_enqueued_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
     heartbeat_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True), nullable=True)
-    trajectory_state: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True, deferred=True)
-    """The trajectory stage's checkpoint (:func:`services.io.records.encode_state`) after ``frames_tracked``
-    frames, committed with their results: a redelivered trajectory task resumes there. Deferred, like
-    ``trajectory_blob``: loaded only when read, not with every status look at the job."""
-    trajectory_blob: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True, deferred=True)
-    """The temporal configurations' checkpoint (:func:`services.io.temporal.encode_temporal_state`), written
-    instead of ``trajectory_state`` (then null) after ``checkpoint_frames`` frames. Megabytes for a long
-    sequence (10.5 MB after 200 frames of ``s-det-pred``): loading it with the row made each status poll cost
-    50 ms of CPU."""
-    checkpoint_frames: Mapped[int | None] = mapped_column(Integer, nullable=True)
-    """Frames behind the stored checkpoint (``frames_tracked`` is the progress: frames with committed
-    answers; null in jobs from before the temporal stage, whose checkpoint is at ``frames_tracked``)."""
     trajectory_node: Mapped[str | None] = mapped_column(String(200), nullable=True)
     """The worker (its unique Celery node name, a ``workers`` row) running the trajectory stage now."""
     trajectory_task: Mapped[str | None] = mapped_column(String(64), nullable=True)
@@ -145,6 +133,24 @@ class Job(Base):
     table_input: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
     """What a benchmark's table reads of the finished job's result (:func:`services.pipeline.result.table_input`),
     stored the first time it is asked for (null until then)."""
+
+
+class JobCheckpoint(Base):
+    """The trajectory stage's checkpoint of a job (migration ``0011``; it was part of the ``jobs`` row, where
+    its megabytes were read and written again with every look at the job and every progress update in
+    SQLite): a redelivered trajectory task resumes there. Written only when the stage checkpoints."""
+
+    __tablename__ = "job_checkpoints"
+
+    job_id: Mapped[int] = mapped_column(ForeignKey("jobs.id", ondelete="CASCADE"), primary_key=True)
+    frames: Mapped[int] = mapped_column(Integer)
+    """Frames behind the checkpoint (``Job.frames_tracked`` is the progress: frames with committed answers)."""
+    state: Mapped[dict[str, Any] | None] = mapped_column(JSON, nullable=True)
+    """The tracking-only stage's state (:func:`services.io.records.encode_state`)."""
+    blob: Mapped[bytes | None] = mapped_column(LargeBinary, nullable=True)
+    """The temporal and PAPF configurations' state (:func:`services.io.temporal.encode_temporal_state`,
+    :func:`services.io.papf.encode_papf_state`), instead of ``state``: 10.5 MB after 200 frames of
+    ``s-det-pred``."""
 
 
 class JobChunk(Base):

@@ -23,6 +23,7 @@ from services.persistence.models import (
     FrameObservationRow,
     FrameResult,
     Job,
+    JobCheckpoint,
     JobChunk,
     Library,
     SequenceRecord,
@@ -872,23 +873,31 @@ def save_trajectory(
 ) -> None:
     """Checkpoint the trajectory stage after ``frames_tracked`` frames (with the progress and the heartbeat)."""
     if isinstance(state, TemporalState):
-        values: dict[str, Any] = {"trajectory_state": None, "trajectory_blob": encode_temporal_state(state)}
+        values: dict[str, Any] = {"state": None, "blob": encode_temporal_state(state)}
     elif isinstance(state, PapfState):
-        values = {"trajectory_state": None, "trajectory_blob": encode_papf_state(state)}
+        values = {"state": None, "blob": encode_papf_state(state)}
     else:
-        values = {"trajectory_state": encode_state(state), "trajectory_blob": None}
-    session.execute(
-        update(Job)
-        .where(Job.id == job_id)
-        .values(**values, frames_tracked=frames_tracked, checkpoint_frames=frames_tracked, heartbeat_at=utcnow())
-    )
+        values = {"state": encode_state(state), "blob": None}
+    row = session.get(JobCheckpoint, job_id)
+    if row is None:
+        session.add(JobCheckpoint(job_id=job_id, frames=frames_tracked, **values))
+    else:
+        row.frames = frames_tracked
+        row.state, row.blob = values["state"], values["blob"]
+    session.flush()
+    session.execute(update(Job).where(Job.id == job_id).values(frames_tracked=frames_tracked, heartbeat_at=utcnow()))
 
 
-def trajectory_checkpoint(job: Job) -> tuple[TrajectoryState | TemporalState | PapfState | None, int]:
-    """Where a job's trajectory stage stands: its state (None before the first frame) and the frames behind it."""
-    done = int(job.frames_tracked if job.checkpoint_frames is None else job.checkpoint_frames)
-    if job.trajectory_blob is not None:
-        return decode_stage_blob(job.trajectory_blob), done
-    if job.trajectory_state is None:
+def trajectory_checkpoint(
+    session: Session, job_id: int
+) -> tuple[TrajectoryState | TemporalState | PapfState | None, int]:
+    """Where a job's trajectory stage stands: its state (None before the first checkpoint) and the frames behind
+    it."""
+    row = session.get(JobCheckpoint, job_id)
+    if row is None:
         return None, 0
-    return decode_state(job.trajectory_state), done
+    if row.blob is not None:
+        return decode_stage_blob(row.blob), int(row.frames)
+    if row.state is None:
+        return None, 0
+    return decode_state(row.state), int(row.frames)

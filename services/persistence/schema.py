@@ -7,7 +7,7 @@ from pathlib import Path
 from alembic import command
 from alembic.config import Config
 
-from services.persistence.db import engine_for
+from services.persistence.db import engine_for, migration_connection
 
 MIGRATIONS = Path(__file__).resolve().parents[2] / "migrations"
 
@@ -22,7 +22,7 @@ def alembic_config(url: str) -> Config:
 
 def upgrade_database(url: str) -> None:
     """Bring the database at ``url`` to the newest schema (``alembic upgrade head``), in one transaction."""
-    with engine_for(url).begin() as conn:
+    with migration_connection(engine_for(url)) as conn:
         cfg = alembic_config(url)
         cfg.attributes["connection"] = conn
         command.upgrade(cfg, "head")

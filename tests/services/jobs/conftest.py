@@ -177,9 +177,17 @@ class Deployment:
         with transaction(self.settings.database_url) as s:
             job = repo.get_job(s, job_id)
             assert job is not None
-            _ = (job.status, job.checkpoint_frames, job.frames_tracked, job.trajectory_blob is not None)
+            _ = (job.status, job.frames_tracked)
             s.expunge(job)
             return job
+
+    def checkpoint(self, job_id: int) -> tuple[int, bool]:
+        """The frames behind the job's trajectory checkpoint (0 without one), and whether it is a blob."""
+        from services.persistence.models import JobCheckpoint
+
+        with transaction(self.settings.database_url) as s:
+            row = s.get(JobCheckpoint, job_id)
+            return (0, False) if row is None else (int(row.frames), row.blob is not None)
 
     def chunks(self, job_id: int) -> list[Any]:
         with transaction(self.settings.database_url) as s:

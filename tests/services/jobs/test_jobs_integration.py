@@ -272,7 +272,8 @@ def _kill_between_checkpoints(redis_pg, job_id: int, trajectory: subprocess.Pope
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
         job = redis_pg.job(job_id)
-        if job.checkpoint_frames and 0 < job.checkpoint_frames < FRAMES and job.trajectory_blob is not None:
+        frames, blob = redis_pg.checkpoint(job_id)
+        if 0 < frames < FRAMES and blob:
             for pid in redis_pg.pool_pids(trajectory):
                 os.kill(pid, signal.SIGKILL)
             return True

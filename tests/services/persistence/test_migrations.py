@@ -21,6 +21,7 @@ TABLES = {
     "libraries",
     "workers",
     "task_runs",
+    "job_checkpoints",
 }
 
 
@@ -102,3 +103,78 @@ def test_jobs_stored_before_the_per_component_errors_keep_their_angle_error_on_s
 def test_jobs_stored_before_the_per_component_errors_keep_their_angle_error_on_postgresql():
     with fresh_pg_database() as url:
         check_old_temporal_configs_keep_their_angle_error(url)
+
+
+def check_checkpoints_move_to_their_table_and_back(url: str) -> None:
+    """Revision 0011: each job's checkpoint (a blob with its frames, a tracking-only JSON state, one from before
+    the temporal stage at ``frames_tracked``) moves to ``job_checkpoints`` with its contents; a job without
+    one gets no row; downgrade puts every one back in its job's row."""
+    import sqlalchemy as sa
+
+    from services.persistence import repositories as repo
+    from services.persistence.db import dispose_engines, transaction
+    from tests.services.persistence.test_repositories import stored
+
+    cfg = alembic_config(url)
+    command.upgrade(cfg, "0010")
+    jobs = sa.table(
+        "jobs",
+        sa.column("id", sa.Integer),
+        sa.column("frames_tracked", sa.Integer),
+        sa.column("trajectory_state", sa.JSON),
+        sa.column("trajectory_blob", sa.LargeBinary),
+        sa.column("checkpoint_frames", sa.Integer),
+    )
+    blob = bytes(range(256)) * 64
+    rows = [
+        {"frames_tracked": 12, "trajectory_state": None, "trajectory_blob": blob, "checkpoint_frames": 10},
+        {"frames_tracked": 4, "trajectory_state": {"next_id": 2}, "trajectory_blob": None, "checkpoint_frames": None},
+        {"frames_tracked": 0, "trajectory_state": None, "trajectory_blob": None, "checkpoint_frames": None},
+    ]
+    with transaction(url) as s:
+        rec = repo.get_or_create_sequence(s, stored())
+        ids = [repo.create_job(s, rec, "s-det", {}, [(0, 19)], 20).id for _ in rows]
+        for job_id, row in zip(ids, rows, strict=True):
+            s.execute(sa.update(jobs).where(jobs.c.id == job_id).values(**row))
+    dispose_engines()
+    command.upgrade(cfg, "head")
+    engine = create_engine(url)
+    try:
+        with engine.connect() as conn:
+            checkpoints = sa.table(
+                "job_checkpoints",
+                sa.column("job_id", sa.Integer),
+                sa.column("frames", sa.Integer),
+                sa.column("state", sa.JSON),
+                sa.column("blob", sa.LargeBinary),
+            )
+            got = {r.job_id: (r.frames, r.state, r.blob) for r in conn.execute(sa.select(checkpoints))}
+        assert got == {ids[0]: (10, None, blob), ids[1]: (4, {"next_id": 2}, None)}
+        # the jobs' chunks are still there: with foreign keys enforced, SQLite deleted them with the old jobs table
+        with engine.connect() as conn:
+            assert conn.execute(sa.text("SELECT COUNT(*) FROM job_chunks")).scalar() == len(ids)
+        assert "trajectory_blob" not in {c["name"] for c in inspect(engine).get_columns("jobs")}
+        command.downgrade(cfg, "0010")
+        with engine.connect() as conn:
+            back = conn.execute(sa.select(jobs).where(jobs.c.id.in_(ids)).order_by(jobs.c.id)).all()
+        assert [{k: v for k, v in r._mapping.items() if k != "id"} for r in back] == [
+            {**rows[0]},
+            {**rows[1], "checkpoint_frames": 4},
+            {**rows[2]},
+        ]
+        assert "job_checkpoints" not in inspect(engine).get_table_names()
+        with engine.connect() as conn:
+            assert conn.execute(sa.text("SELECT COUNT(*) FROM job_chunks")).scalar() == len(ids)
+    finally:
+        engine.dispose()
+        dispose_engines()
+
+
+def test_checkpoints_move_to_their_table_and_back_on_sqlite(tmp_path):
+    check_checkpoints_move_to_their_table_and_back(f"sqlite:///{tmp_path / 'db.sqlite'}")
+
+
+@pytest.mark.integration
+def test_checkpoints_move_to_their_table_and_back_on_postgresql():
+    with fresh_pg_database() as url:
+        check_checkpoints_move_to_their_table_and_back(url)

@@ -331,17 +331,26 @@ def test_the_trajectory_stage_may_wait_for_running_chunks_only_when_nothing_else
         assert not repo.only_job_running_chunks(s, job_id) and repo.last_work_held(s, job_id)
 
 
-def test_a_look_at_a_job_does_not_load_its_checkpoint(db_url):
-    """The checkpoint (megabytes for a long sequence) is read only by the trajectory stage that resumes from it,
-    not by every status poll; read in the same session, it is all there."""
+def test_the_checkpoint_is_kept_beside_the_job_row_and_read_back_whole(db_url):
+    """The checkpoint (megabytes for a long sequence) is written only when the stage checkpoints, in a row of
+    its own: looks at the job and its progress updates never read or write it."""
     from sqlalchemy import inspect
 
-    blob = bytes(range(256)) * 4096
+    from services.pipeline.records import TrajectoryState
+
     with transaction(db_url) as s:
         job_id = make_job(s).id
-        s.execute(update(Job).where(Job.id == job_id).values(trajectory_blob=blob, checkpoint_frames=5))
+        assert repo.trajectory_checkpoint(s, job_id) == (None, 0)
+        assert "trajectory_blob" not in {c.key for c in inspect(Job).columns}
+    state = TrajectoryState(next_id=3)
     with transaction(db_url) as s:
-        job = repo.get_job(s, job_id)
-        assert {"trajectory_blob", "trajectory_state"} <= inspect(job).unloaded
-        assert (job.status, repo.job_stage(s, job_id), repo.job_stage(s, job_id + 1)) == ("queued", "detect", None)
-        assert job.trajectory_blob == blob and "trajectory_blob" not in inspect(job).unloaded
+        repo.save_trajectory(s, job_id, state, 7)
+    with transaction(db_url) as s:
+        back, frames = repo.trajectory_checkpoint(s, job_id)
+        assert isinstance(back, TrajectoryState)
+        assert (back.next_id, frames, repo.get_job(s, job_id).frames_tracked) == (3, 7, 7)
+        repo.save_trajectory(s, job_id, TrajectoryState(next_id=4, last_index=8), 9)  # replaced, not added
+    with transaction(db_url) as s:
+        back, frames = repo.trajectory_checkpoint(s, job_id)
+        assert isinstance(back, TrajectoryState) and (back.next_id, back.last_index, frames) == (4, 8, 9)
+        assert repo.job_stage(s, job_id) == "detect" and repo.job_stage(s, job_id + 1) is None
