@@ -28,6 +28,7 @@ def _extra_benchmarks() -> list[Any]:
         bench_motion,
         bench_papf,
         bench_preprocess,
+        bench_pruning,
         bench_recovery,
         bench_scale,
         bench_table,
@@ -39,6 +40,7 @@ def _extra_benchmarks() -> list[Any]:
     return [
         bench_preprocess,
         bench_hypotheses,
+        bench_pruning,
         bench_verify,
         bench_evidence,
         bench_scale,

@@ -1,6 +1,7 @@
 """``posetrellis fit likelihoods`` (verification's gammas and clustering threshold, on training sequences),
 ``posetrellis fit thresholds`` (the template tree's thresholds, on training sequences) and
-``posetrellis fit motion`` (the motion model, on the training motion-capture clips)."""
+``posetrellis fit motion`` (the motion model, on the training motion-capture clips) and
+``posetrellis fit occupancy`` (the exemplar library's learned plausibility model, on the same clips)."""
 
 from __future__ import annotations
 
@@ -151,6 +152,24 @@ def register(sub: Any) -> None:
     )
     m.add_argument("--clip", action="append", metavar="NAME", help="fit on this training clip only (repeatable)")
     m.set_defaults(handler=_fit_motion)
+
+    o = fsub.add_parser(
+        "occupancy",
+        help="fit the library's learned plausibility model (the states real people take) on the training clips",
+        description=(
+            "Retarget the training clips of the split file (<data>/mocap; the benchmark clips are not read) at 20 "
+            "fps, map every frame to its nearest states of the preset's discretisation (made canonical by the "
+            "preset's rules) and keep, per arm (both arms pooled), torso tilt and head, the states at least "
+            "--min-frames frames take, plus their neighbours within --margin states. Writes the model (with its "
+            "provenance) to --out; the paper preset reads services/hypotheses/occupancy_paper.json."
+        ),
+    )
+    o.add_argument("--data", required=True, metavar="DIR", help="the data folder holding mocap/")
+    o.add_argument("--preset", choices=("paper",), default="paper", help="whose states and rules (default paper)")
+    o.add_argument("--min-frames", type=int, default=2, help="frames a state needs to be kept (default 2)")
+    o.add_argument("--margin", type=int, default=0, help="neighbouring states kept along each angle (default 0)")
+    o.add_argument("--out", required=True, metavar="FILE", help="where to write the model JSON")
+    o.set_defaults(handler=_fit_occupancy)
 
 
 def sequence_folders(data: list[str]) -> list[Path]:
@@ -508,4 +527,35 @@ def _fit_motion(args: argparse.Namespace) -> int:
                 f"    {g}: fitted {e['fitted']:.3f}, random walk (alpha 1) {e['random_walk']:.3f}, "
                 f"constant velocity (alpha 2) {e['constant_velocity']:.3f}"
             )
+    return 0
+
+
+def _fit_occupancy(args: argparse.Namespace) -> int:
+    from services.bench.pruning import fit_document
+    from services.hypotheses.library import preset
+    from services.hypotheses.pruning import LEARNED
+    from services.io.files import write_json
+
+    if args.min_frames < 1 or args.margin < 0:
+        raise CliError("--min-frames must be at least 1 and --margin at least 0")
+    params = preset(args.preset)
+    rules = [r for r in params.pruning if r != LEARNED]
+    start = time.perf_counter()
+    try:
+        doc = fit_document(args.data, params, rules, args.margin, args.min_frames)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    doc["command"] = shlex.join(
+        [
+            *("posetrellis", "fit", "occupancy", "--data", args.data, "--preset", args.preset),
+            *("--min-frames", str(args.min_frames), "--margin", str(args.margin), "--out", args.out),
+        ]
+    )
+    write_json(args.out, doc)
+    occ = doc["occupancy"]
+    print(
+        f"fitted on {len(doc['clips'])} training clips, {doc['frames']} frames in {time.perf_counter() - start:.1f} s: "
+        f"keeps {len(occ['arm'])} of {occ['sizes']['arm']} arm states, {len(occ['tilt'])} of {occ['sizes']['tilt']} "
+        f"torso tilts, {len(occ['head'])} of {occ['sizes']['head']} head states -> {args.out}"
+    )
     return 0

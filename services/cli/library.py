@@ -228,7 +228,7 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
         merge_work,
         plan_build,
     )
-    from services.hypotheses.grid import HEAD, TORSO_TILT, PoseGrid, body_configurations
+    from services.hypotheses.grid import HEAD, TORSO_TILT, FactorMasks, PoseGrid, body_configurations
 
     t0 = time.perf_counter()
     counts = count_poses(params)
@@ -236,14 +236,22 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
     n_sets = len(params.elevations_deg)
     print(
         f"{params.preset}: pose grid {counts['grid']:,}, anatomically plausible {counts['plausible']:,}, "
-        f"collision-free {counts['valid']:,} (enumerated and pruned in {t_count:.1f} s)"
+        + (f"after the pruning {'+'.join(params.pruning)} {counts['kept']:,}, " if "kept" in counts else "")
+        + f"collision-free {counts['valid']:,} (enumerated and pruned in {t_count:.1f} s)"
     )
     # the sample shard comes from the grid with the torso tilt and head at their middle states (the full
     # table of a large grid need not fit in memory); the arms, which make most of the silhouettes, are the same
     states = params.angle_states()
-    for i in (*TORSO_TILT, *HEAD):
-        states[i] = states[i][[len(states[i]) // 2]]
-    cfg = body_configurations(states, tolerance=params.collision_tolerance)
+    keep = params.factor_masks()
+    middle = {i: len(states[i]) // 2 for i in (*TORSO_TILT, *HEAD)}
+    if keep is not None:
+        # the masks of the reduced grid: the full masks at the middle tilt and head states
+        tilt_at = middle[TORSO_TILT[0]] * len(states[TORSO_TILT[1]]) + middle[TORSO_TILT[1]]
+        head_at = middle[HEAD[0]] * len(states[HEAD[1]]) + middle[HEAD[1]]
+        keep = FactorMasks(tilt=keep.tilt[[tilt_at]], head=keep.head[[head_at]], left=keep.left, right=keep.right)
+    for i, m in middle.items():
+        states[i] = states[i][[m]]
+    cfg = body_configurations(states, tolerance=params.collision_tolerance, keep=keep)
     grid = PoseGrid(states=tuple(states), configs=cfg.states)  # type: ignore[arg-type]
     sample = min(params.shard_poses, 20000, grid.n_poses)
     start = int(np.random.default_rng(params.seed).integers(0, max(1, grid.n_poses - sample)))

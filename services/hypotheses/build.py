@@ -78,7 +78,7 @@ def make_grid(params: LibraryParams) -> PoseGrid:
     key = params_hash(params)
     if key not in _GRIDS:
         states = params.angle_states()
-        cfg = body_configurations(states, tolerance=params.collision_tolerance)
+        cfg = body_configurations(states, tolerance=params.collision_tolerance, keep=params.factor_masks())
         if cfg.states is None:
             raise RuntimeError("body configurations were not materialised")
         _GRIDS.clear()
@@ -88,13 +88,17 @@ def make_grid(params: LibraryParams) -> PoseGrid:
 
 def count_poses(params: LibraryParams) -> dict[str, int]:
     """Enumerate and prune the full grid without holding it: the counts of every step."""
-    cfg = body_configurations(params.angle_states(), tolerance=params.collision_tolerance, materialise=False)
+    cfg = body_configurations(
+        params.angle_states(), tolerance=params.collision_tolerance, materialise=False, keep=params.factor_masks()
+    )
     n_phi = len(params.angle_states()[0])
     c = dict(cfg.counts)
     c["headings"] = n_phi
     c["grid"] = c["grid_without_phi"] * n_phi
     c["plausible"] = c["plausible_without_phi"] * n_phi
     c["valid"] = c["valid_without_phi"] * n_phi
+    if "kept_without_phi" in c:
+        c["kept"] = c["kept_without_phi"] * n_phi
     return c
 
 

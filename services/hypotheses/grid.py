@@ -202,14 +202,79 @@ def _factor_poses(columns: tuple[int, ...], values: FloatArray, base: FloatArray
     return P
 
 
-def body_configurations(
+@dataclass(frozen=True)
+class FactorMasks:
+    """States each factor keeps beyond the body model's rules (extra pruning, :mod:`services.hypotheses.pruning`).
+
+    Each mask runs over its factor's product of states in lexicographic order of the angles' state
+    indices (the order of :func:`factor_states`): ``tilt`` over (torso_theta, torso_psi), ``head``
+    over (head_phi, head_psi), ``left`` and ``right`` over (shoulder phi, theta, psi, elbow).
+    """
+
+    tilt: NDArray[np.bool_]
+    head: NDArray[np.bool_]
+    left: NDArray[np.bool_]
+    right: NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class ConfigurationFactors:
+    """The factorised valid set: kept states per factor and the pairwise collisions between them.
+
+    A body configuration (tilt ``T[t]``, head ``H[h]``, left arm ``L[l]``, right arm ``R[r]``) is
+    valid exactly when ``lh[l, h]``, ``rh[r, h]`` and ``lr[l, r]`` are all False.
+
+    Attributes
+    ----------
+    tilt_idx, head_idx, l_idx, r_idx : (n, k) int arrays
+        Each factor's full product of state indices (:func:`factor_states`).
+    T, H, L, R : int arrays
+        Rows of those products that pass the rules, the masks and the factor's own collisions.
+    lh, rh, lr : bool arrays ``(len(L), len(H))``, ``(len(R), len(H))``, ``(len(L), len(R))``
+        True where the two factors' parts collide.
+    counts : dict of str to int
+    """
+
+    tilt_idx: IntArray
+    head_idx: IntArray
+    l_idx: IntArray
+    r_idx: IntArray
+    T: IntArray
+    H: IntArray
+    L: IntArray
+    R: IntArray
+    lh: NDArray[np.bool_]
+    rh: NDArray[np.bool_]
+    lr: NDArray[np.bool_]
+    counts: dict[str, int]
+
+
+def factor_states(states: list[FloatArray], cols: tuple[int, ...]) -> tuple[IntArray, FloatArray]:
+    """The product of the states of angles ``cols``: state indices ``(n, k)`` and angles ``(n, k)``, radians.
+
+    Lexicographic in the state indices (the last angle fastest).
+    """
+    idx = np.array(list(itertools.product(*[range(len(states[c])) for c in cols])), dtype=np.int64)
+    vals = np.stack([states[c][idx[:, k]] for k, c in enumerate(cols)], axis=1)
+    return idx, vals
+
+
+def rest_pose(body: BodyModel = DEFAULT_BODY) -> FloatArray:
+    """Every angle at 0 clipped to the joint limits (the pose a factor's angles are set into)."""
+    rest = np.zeros(N_DOF)
+    for k in range(1, N_DOF):
+        rest[k] = float(np.clip(0.0, body.limits[k, 0], body.limits[k, 1]))
+    return rest
+
+
+def configuration_factors(
     states: list[FloatArray],
     body: BodyModel = DEFAULT_BODY,
     tolerance: float = 0.9,
     samples: tuple[int, int] = (9, 12),
-    materialise: bool = True,
-) -> BodyConfigurations:
-    """Enumerate the plausible, collision-free combinations of angles 1..12.
+    keep: FactorMasks | None = None,
+) -> ConfigurationFactors:
+    """The plausible, collision-free combinations of angles 1..12, in factorised form.
 
     Parameters
     ----------
@@ -218,30 +283,16 @@ def body_configurations(
     body : BodyModel
     tolerance, samples
         As in :func:`services.body.model.self_collisions`.
-    materialise : bool
-        Return the state table; without, only count (for grids too large to hold).
-
-    Returns
-    -------
-    BodyConfigurations
-        Ordered by torso tilt state, then head state, then left arm state, then right arm state
-        (each in the lexicographic order of its angles' state indices).
+    keep : FactorMasks or None
+        Extra pruning, applied after the body model's rules and before the collision test.
     """
     if len(states) != N_DOF:
         raise ValueError(f"need states for all {N_DOF} angles, got {len(states)}")
-    rest = np.zeros(N_DOF)
-    for k in range(1, N_DOF):
-        rest[k] = float(np.clip(0.0, body.limits[k, 0], body.limits[k, 1]))
-
-    def product(cols: tuple[int, ...]) -> tuple[IntArray, FloatArray]:
-        idx = np.array(list(itertools.product(*[range(len(states[c])) for c in cols])), dtype=np.int64)
-        vals = np.stack([states[c][idx[:, k]] for k, c in enumerate(cols)], axis=1)
-        return idx, vals
-
-    tilt_idx, tilt_val = product(TORSO_TILT)
-    head_idx, head_val = product(HEAD)
-    l_idx, l_val = product(ARM_LEFT)
-    r_idx, r_val = product(ARM_RIGHT)
+    rest = rest_pose(body)
+    tilt_idx, tilt_val = factor_states(states, TORSO_TILT)
+    head_idx, head_val = factor_states(states, HEAD)
+    l_idx, l_val = factor_states(states, ARM_LEFT)
+    r_idx, r_val = factor_states(states, ARM_RIGHT)
     full = len(tilt_idx) * len(head_idx) * len(l_idx) * len(r_idx)
 
     tilt_ok = anatomically_plausible(_factor_poses(TORSO_TILT, tilt_val, rest), body)
@@ -251,14 +302,31 @@ def body_configurations(
     l_ok = anatomically_plausible(PL, body)
     r_ok = anatomically_plausible(PR, body)
     plausible = int(tilt_ok.sum() * head_ok.sum() * l_ok.sum() * r_ok.sum())
+    counts = {"grid_without_phi": int(full), "plausible_without_phi": plausible}
+    if keep is not None:
+        for name, ok, n in (
+            ("tilt", tilt_ok, len(tilt_idx)),
+            ("head", head_ok, len(head_idx)),
+            ("left", l_ok, len(l_idx)),
+            ("right", r_ok, len(r_idx)),
+        ):
+            mask = np.asarray(getattr(keep, name), dtype=bool)
+            if mask.shape != (n,):
+                raise ValueError(f"FactorMasks.{name} must have shape ({n},) for these states, got {mask.shape}")
+            ok &= mask
+        counts["kept_without_phi"] = int(tilt_ok.sum() * head_ok.sum() * l_ok.sum() * r_ok.sum())
 
     PH = _factor_poses(HEAD, head_val, rest)
-    TL, TR, TH = part_transforms(PL, None, body), part_transforms(PR, None, body), part_transforms(PH, None, body)
+    L0, R0, H0 = np.flatnonzero(l_ok), np.flatnonzero(r_ok), np.flatnonzero(head_ok)
+    TL = part_transforms(PL[L0], None, body)
+    TR = part_transforms(PR[R0], None, body)
+    TH = part_transforms(PH[H0], None, body)
     g = COLLISION_GROUPS
-    l_ok &= ~_group_hits(g.get("L", ()), TL, TL, body, tolerance, samples)
-    r_ok &= ~_group_hits(g.get("R", ()), TR, TR, body, tolerance, samples)
-    head_ok &= ~_group_hits(g.get("H", ()), TH, TH, body, tolerance, samples)
-    L, R, H = np.flatnonzero(l_ok), np.flatnonzero(r_ok), np.flatnonzero(head_ok)
+    lk = ~_group_hits(g.get("L", ()), TL, TL, body, tolerance, samples)
+    rk = ~_group_hits(g.get("R", ()), TR, TR, body, tolerance, samples)
+    hk = ~_group_hits(g.get("H", ()), TH, TH, body, tolerance, samples)
+    L, R, H = L0[lk], R0[rk], H0[hk]
+    TL, TR, TH = TL[lk], TR[rk], TH[hk]
 
     def cross(pairs: tuple[tuple[int, int], ...], TA: FloatArray, TB: FloatArray, group_b: str) -> NDArray[np.bool_]:
         """(len(TA), len(TB)) collisions among ``pairs``; parts of ``group_b`` come from TB, the rest from TA."""
@@ -273,25 +341,70 @@ def body_configurations(
             hit[start : start + rows] = _group_hits(pairs, T, T, body, tolerance, samples).reshape(-1, len(TB))
         return hit
 
-    lh = cross(g.get("HL", ()), TL[L], TH[H], "H")
-    rh = cross(g.get("HR", ()), TR[R], TH[H], "H")
-    lr = cross(g.get("LR", ()), TL[L], TR[R], "R")
+    lh = cross(g.get("HL", ()), TL, TH, "H")
+    rh = cross(g.get("HR", ()), TR, TH, "H")
+    lr = cross(g.get("LR", ()), TL, TR, "R")
+    return ConfigurationFactors(
+        tilt_idx=tilt_idx,
+        head_idx=head_idx,
+        l_idx=l_idx,
+        r_idx=r_idx,
+        T=np.flatnonzero(tilt_ok),
+        H=H,
+        L=L,
+        R=R,
+        lh=lh,
+        rh=rh,
+        lr=lr,
+        counts=counts,
+    )
 
+
+def body_configurations(
+    states: list[FloatArray],
+    body: BodyModel = DEFAULT_BODY,
+    tolerance: float = 0.9,
+    samples: tuple[int, int] = (9, 12),
+    materialise: bool = True,
+    keep: FactorMasks | None = None,
+) -> BodyConfigurations:
+    """Enumerate the plausible, collision-free combinations of angles 1..12.
+
+    Parameters
+    ----------
+    states : list of 13 float arrays, radians
+        The states of each angle (:func:`angle_states`); those of ``torso_phi`` are ignored.
+    body : BodyModel
+    tolerance, samples
+        As in :func:`services.body.model.self_collisions`.
+    materialise : bool
+        Return the state table; without, only count (for grids too large to hold).
+    keep : FactorMasks or None
+        Extra pruning (:mod:`services.hypotheses.pruning`), applied after the body model's rules and
+        before the collision test; None keeps every state the rules keep.
+
+    Returns
+    -------
+    BodyConfigurations
+        Ordered by torso tilt state, then head state, then left arm state, then right arm state
+        (each in the lexicographic order of its angles' state indices).
+    """
+    f = configuration_factors(states, body, tolerance, samples, keep)
+    tilt_idx, head_idx, l_idx, r_idx = f.tilt_idx, f.head_idx, f.l_idx, f.r_idx
+    L, R, H, T_ok = f.L, f.R, f.H, f.T
     per_head = []
     n_pairs = 0
     for hk in range(len(H)):
-        lv = np.flatnonzero(~lh[:, hk])
-        rv = np.flatnonzero(~rh[:, hk])
-        ok = ~lr[np.ix_(lv, rv)]
+        lv = np.flatnonzero(~f.lh[:, hk])
+        rv = np.flatnonzero(~f.rh[:, hk])
+        ok = ~f.lr[np.ix_(lv, rv)]
         n_pairs += int(ok.sum())
         if materialise:
             a, b = np.nonzero(ok)
             per_head.append((hk, lv[a], rv[b]))
-    T_ok = np.flatnonzero(tilt_ok)
     n_configs = len(T_ok) * n_pairs
     counts = {
-        "grid_without_phi": int(full),
-        "plausible_without_phi": plausible,
+        **f.counts,
         "valid_without_phi": int(n_configs),
         "valid_left_arm": len(L),
         "valid_right_arm": len(R),

@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from services.body.model import DEFAULT_LIMITS, N_DOF, POSE_NAMES
-from services.hypotheses.grid import PoseGrid, StateSpec, angle_states
+from services.hypotheses.grid import FactorMasks, PoseGrid, StateSpec, angle_states
 from services.hypotheses.raster import ExemplarView
 from services.io.library import read_arrays, read_header, set_arrays
 
@@ -51,6 +51,15 @@ class LibraryParams:
         ``torso_phi`` takes a count of headings over 360 degrees.
     collision_tolerance : float
         ``tolerance`` of :func:`services.body.model.self_collisions`.
+    pruning : tuple of str
+        Pruning beyond the body model's rules, in order (:mod:`services.hypotheses.pruning`): names
+        of :data:`~services.hypotheses.pruning.ARM_RULES` and ``"learned"`` (the plausibility model
+        ``occupancy``). Empty (the default) for ``tiny`` and ``default``; left out of
+        :meth:`to_dict` when empty, so that those libraries keep their content hash.
+    occupancy : dict or None
+        The learned plausibility model (:meth:`services.hypotheses.pruning.Occupancy.to_dict`, fitted on
+        the training clips with ``posetrellis fit occupancy``), needed with ``"learned"``; left out of
+        :meth:`to_dict` when None.
 
     Rendering
     ---------
@@ -111,6 +120,8 @@ class LibraryParams:
     preset: str = "custom"
     states: tuple[StateSpec, ...] = (15, 1, 1, 5, 5, 3, 4, 5, 5, 3, 4, 1, 1)
     collision_tolerance: float = 0.9
+    pruning: tuple[str, ...] = ()
+    occupancy: dict[str, Any] | None = None
     elevations_deg: tuple[float, ...] = (15.0, 30.0)
     pixels_per_metre: float = 40.0
     mesh: tuple[int, int] = (8, 12)
@@ -141,6 +152,8 @@ class LibraryParams:
         )
         for i, s in enumerate(self.states):
             angle_states(s, i, DEFAULT_LIMITS)
+        object.__setattr__(self, "pruning", tuple(str(x) for x in self.pruning))
+        _check_pruning(self)
         object.__setattr__(self, "elevations_deg", tuple(float(e) for e in self.elevations_deg))
         object.__setattr__(self, "mesh", tuple(int(m) for m in self.mesh))
         object.__setattr__(self, "level_steps_px", tuple(int(s) for s in self.level_steps_px))
@@ -199,10 +212,25 @@ class LibraryParams:
     def threshold_quantile(self) -> float:
         return 1.0 - (1.0 - self.survival) / (LEVELS - 1)
 
+    def factor_masks(self) -> FactorMasks | None:
+        """The extra pruning of :attr:`pruning` as factor masks (None without any)."""
+        if not self.pruning:
+            return None
+        from services.hypotheses.pruning import occupancy_from_dict, pruning_masks
+
+        occ = occupancy_from_dict(self.occupancy, self.angle_states()) if self.occupancy is not None else None
+        return pruning_masks(self.angle_states(), self.pruning, occ)
+
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dictionary of every parameter."""
+        """A JSON-ready dictionary of every parameter (``pruning`` and ``occupancy`` only when set)."""
         d = asdict(self)
         d["states"] = [_spec_to_json(s) for s in self.states]
+        if not self.pruning:
+            del d["pruning"]
+        else:
+            d["pruning"] = list(self.pruning)
+        if self.occupancy is None:
+            del d["occupancy"]
         for key in ("elevations_deg", "mesh", "level_steps_px", "train_distance_m"):
             d[key] = list(d[key])
         return d
@@ -221,7 +249,7 @@ class LibraryParams:
             if not isinstance(kw["states"], (list, tuple)):
                 raise ValueError("LibraryParams.states must be a list of 13 state specs")
             kw["states"] = tuple(_spec_from_json(v, POSE_NAMES[i % N_DOF]) for i, v in enumerate(kw["states"]))
-        for key in ("elevations_deg", "mesh", "level_steps_px", "train_distance_m"):
+        for key in ("elevations_deg", "mesh", "level_steps_px", "train_distance_m", "pruning"):
             if key in kw:
                 if not isinstance(kw[key], (list, tuple)):
                     raise ValueError(f"LibraryParams.{key} must be a list")
@@ -232,6 +260,44 @@ class LibraryParams:
         d = self.to_dict()
         d["elevations_deg"] = sorted(float(e) for e in elevations_deg)
         return LibraryParams.from_dict(d)
+
+
+def _check_pruning(params: LibraryParams) -> None:
+    from services.hypotheses.pruning import ARM_RULES, LEARNED
+
+    unknown = [n for n in params.pruning if n not in ARM_RULES and n != LEARNED]
+    if unknown or len(set(params.pruning)) != len(params.pruning):
+        names = ", ".join([*ARM_RULES, LEARNED])
+        raise ValueError(f"LibraryParams.pruning must be distinct names of {names}, got {params.pruning!r}")
+    if (LEARNED in params.pruning) != (params.occupancy is not None):
+        raise ValueError("LibraryParams.occupancy must be given exactly when pruning includes 'learned'")
+    if params.occupancy is not None:
+        from services.hypotheses.pruning import occupancy_from_dict
+
+        occupancy_from_dict(params.occupancy, params.angle_states())
+
+
+PAPER_OCCUPANCY = Path(__file__).resolve().parent / "occupancy_paper.json"
+"""The learned plausibility model of the ``paper`` preset (``posetrellis fit occupancy``, training clips only)."""
+
+PAPER_PRUNING = ("straight_elbow_twist", "forward_gimbal", "wrist_across_back", "learned")
+
+
+def _paper() -> LibraryParams:
+    from services.io.files import read_json
+
+    model = read_json(PAPER_OCCUPANCY)
+    return LibraryParams(
+        preset="paper",
+        states=(15, 3, 3, 6, 6, 6, 6, 6, 6, 6, 6, 3, 3),
+        pruning=PAPER_PRUNING,
+        occupancy=model["occupancy"],
+        elevations_deg=(15.0, 30.0),
+        n_train=3000,
+        n_validate=500,
+        shard_poses=200000,
+        merge_fanout=16,
+    )
 
 
 PRESETS: dict[str, LibraryParams] = {
@@ -258,15 +324,7 @@ PRESETS: dict[str, LibraryParams] = {
         shard_poses=2000,
     ),
     "default": LibraryParams(preset="default"),
-    "paper": LibraryParams(
-        preset="paper",
-        states=(15, 3, 3, 6, 6, 6, 6, 6, 6, 6, 6, 3, 3),
-        elevations_deg=(15.0, 30.0),
-        n_train=3000,
-        n_validate=500,
-        shard_poses=200000,
-        merge_fanout=16,
-    ),
+    "paper": _paper(),
 }
 """``tiny`` (tests, demo), ``default`` (the benchmark), ``paper`` (the paper's discretisation)."""
 
