@@ -217,8 +217,11 @@ def _one_shard(params: Any, args: argparse.Namespace) -> int:
 
 def _estimate(params: Any, args: argparse.Namespace) -> int:
     """Count the full enumeration and pruning; time one shard and its merge work; extrapolate."""
+    from dataclasses import replace
+
     import numpy as np
 
+    from services.body.model import POSE_NAMES
     from services.hypotheses.build import (
         MergeSpec,
         ShardSpec,
@@ -228,7 +231,7 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
         merge_work,
         plan_build,
     )
-    from services.hypotheses.grid import HEAD, TORSO_TILT, FactorMasks, PoseGrid, body_configurations
+    from services.hypotheses.grid import HEAD, TORSO_TILT, PoseGrid, body_configurations
 
     t0 = time.perf_counter()
     counts = count_poses(params)
@@ -240,16 +243,23 @@ def _estimate(params: Any, args: argparse.Namespace) -> int:
         + f"collision-free {counts['valid']:,} (enumerated and pruned in {t_count:.1f} s)"
     )
     # the sample shard comes from the grid with the torso tilt and head at their middle states (the full
-    # table of a large grid need not fit in memory); the arms, which make most of the silhouettes, are the same
+    # table of a large grid need not fit in memory); the arms, which make most of the silhouettes, are the same.
+    # With pruning, the kept tilt and head state nearest the middle, and the arms' masks as they are
     states = params.angle_states()
     keep = params.factor_masks()
-    middle = {i: len(states[i]) // 2 for i in (*TORSO_TILT, *HEAD)}
-    if keep is not None:
-        # the masks of the reduced grid: the full masks at the middle tilt and head states
-        tilt_at = middle[TORSO_TILT[0]] * len(states[TORSO_TILT[1]]) + middle[TORSO_TILT[1]]
-        head_at = middle[HEAD[0]] * len(states[HEAD[1]]) + middle[HEAD[1]]
-        keep = FactorMasks(tilt=keep.tilt[[tilt_at]], head=keep.head[[head_at]], left=keep.left, right=keep.right)
-    for i, m in middle.items():
+    chosen: dict[int, int] = {}
+    for pair, mask in ((TORSO_TILT, None if keep is None else keep.tilt), (HEAD, None if keep is None else keep.head)):
+        shape = (len(states[pair[0]]), len(states[pair[1]]))
+        mid = (shape[0] // 2) * shape[1] + shape[1] // 2
+        kept = np.flatnonzero(mask) if mask is not None else np.array([mid])
+        if kept.size == 0:
+            raise CliError(f"the pruning keeps no state of {POSE_NAMES[pair[0]]} and {POSE_NAMES[pair[1]]}")
+        at = int(kept[np.argmin(np.abs(kept - mid))])
+        chosen[pair[0]], chosen[pair[1]] = divmod(at, shape[1])
+        if keep is not None:
+            one = np.ones(1, dtype=bool)
+            keep = replace(keep, tilt=one) if pair == TORSO_TILT else replace(keep, head=one)
+    for i, m in chosen.items():
         states[i] = states[i][[m]]
     cfg = body_configurations(states, tolerance=params.collision_tolerance, keep=keep)
     grid = PoseGrid(states=tuple(states), configs=cfg.states)  # type: ignore[arg-type]

@@ -40,6 +40,7 @@ Coverage (:func:`coverage`)
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -48,7 +49,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
-from services.body.model import DEFAULT_BODY, N_DOF, POSE_NAMES, BodyModel, forward_kinematics, wrap_angle
+from services.body.model import DEFAULT_BODY, N_DOF, BodyModel, forward_kinematics, wrap_angle
 from services.hypotheses.grid import (
     ARM_LEFT,
     ARM_RIGHT,
@@ -259,8 +260,6 @@ def _dilate(mask: BoolArray, sizes: tuple[int, ...], margin: int) -> BoolArray:
     grid = mask.reshape(sizes)
     out = grid.copy()
     if margin > 0:
-        import itertools
-
         occupied = np.argwhere(grid)
         for off in itertools.product(range(-margin, margin + 1), repeat=len(sizes)):
             q = np.clip(occupied + np.array(off), 0, np.array(sizes) - 1)
@@ -549,7 +548,6 @@ def summarise(distances: FloatArray, thresholds_cm: Sequence[float] = (5.0, 10.0
 __all__ = [
     "ARM_RULES",
     "LEARNED",
-    "POSE_NAMES",
     "Occupancy",
     "Rule",
     "arm_rule_removes",

@@ -1,5 +1,7 @@
 import json
 
+import numpy as np
+
 from services.cli import main
 from tests.services.hypotheses.conftest import micro_params
 
@@ -62,3 +64,30 @@ def test_library_build_one_shard_and_estimate(tmp_path, capsys):
     assert main(["library", "build", "--preset", "tiny", "--params", str(params), "--out", str(out), "--estimate"]) == 0
     text = capsys.readouterr().out
     assert "collision-free 252" in text and "poses/s on one core" in text and "extrapolated" in text
+
+
+def test_library_estimate_counts_the_pruning(tmp_path, capsys):
+    from services.hypotheses.build import count_poses
+    from services.hypotheses.library import LibraryParams
+    from services.hypotheses.pruning import fit_occupancy
+
+    d = {k: v for k, v in micro_params().to_dict().items() if k != "preset"}
+    d["states"] = list(d["states"])
+    d["states"][1] = 3  # three torso bends (-15, 15, 45), of which the learned model keeps one
+    base = LibraryParams.from_dict(d)
+    clip = np.zeros((4, 13))
+    clip[:, 1] = np.deg2rad(40.0)  # nearest 45: the middle bend is pruned, so the sample shard takes 45
+    clip[:, 3:11] = np.deg2rad([60.0, 20.0, 0.0, 90.0, 10.0, -20.0, 0.0, 15.0])
+    occ = fit_occupancy([clip], base.angle_states())
+    assert occ.tilt.sum() == 1
+    d.update(pruning=["straight_elbow_twist", "learned"], occupancy=occ.to_dict())
+    pruned = LibraryParams.from_dict(d)
+    expected = count_poses(pruned)
+    assert 0 < expected["valid"] <= expected["kept"] < count_poses(base)["valid"]
+    params = tmp_path / "params.json"
+    params.write_text(json.dumps(d))
+    out = tmp_path / "lib.ptlib"
+    assert main(["library", "build", "--preset", "tiny", "--params", str(params), "--out", str(out), "--estimate"]) == 0
+    text = capsys.readouterr().out
+    assert f"after the pruning straight_elbow_twist+learned {expected['kept']:,}" in text
+    assert f"collision-free {expected['valid']:,}" in text and "poses/s on one core" in text

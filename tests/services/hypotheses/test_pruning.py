@@ -218,3 +218,55 @@ def test_paper_preset_counts_are_within_the_target():
     assert c["plausible"] > c["kept"] > c["valid"]
     assert 10_000_000 <= c["valid"] <= 20_000_000
     assert c["valid"] == 17_373_405
+
+
+def test_packaged_paper_model_is_fitted_on_the_training_clips_only():
+    from services.hypotheses.library import PAPER_OCCUPANCY
+    from services.io.files import read_json
+    from services.scene.synth import read_split
+
+    doc = read_json(PAPER_OCCUPANCY)
+    split = read_split()
+    assert doc["clips"] == [rel.rsplit("/", 1)[-1] for rel in split["train"]]
+    assert not set(doc["clips"]) & {rel.rsplit("/", 1)[-1] for rel in split["benchmark"]}
+    assert doc["occupancy"] == preset("paper").occupancy
+    assert doc["rules"] == [r for r in preset("paper").pruning if r != "learned"]
+
+
+def test_packaged_paper_model_refits_from_the_training_clips():
+    from services.bench.pruning import fit_document
+    from services.hypotheses.library import PAPER_OCCUPANCY
+    from services.io.files import read_json
+    from services.scene.synth import resolve_data_dir
+
+    data = resolve_data_dir(None)
+    if data is None or not (data / "mocap").is_dir():
+        pytest.skip("needs the motion-capture clips (<data>/mocap)")
+    doc = read_json(PAPER_OCCUPANCY)
+    occ = doc["occupancy"]
+    again = fit_document(data, preset("paper"), doc["rules"], occ["margin"], occ["min_frames"])
+    assert again["occupancy"] == occ
+    assert again["frame_counts"] == doc["frame_counts"]
+
+
+def test_bench_pruning_command_prints_and_writes_the_figures(tmp_path, capsys):
+    import argparse
+    import json
+
+    from services.cli import bench_pruning
+    from services.scene.synth import resolve_data_dir
+
+    data = resolve_data_dir(None)
+    if data is None or not (data / "mocap").is_dir():
+        pytest.skip("needs the motion-capture clips (<data>/mocap)")
+    parser = argparse.ArgumentParser()
+    bench_pruning.register_bench(parser.add_subparsers(dest="bench"))
+    out = tmp_path / "p.json"
+    args = parser.parse_args(["pruning", "--data", str(data), "--preset", "tiny", "--json", str(out)])
+    assert args.handler(args) == 0
+    text = capsys.readouterr().out
+    assert "self-collision" in text and "benchmark" in text
+    doc = json.loads(out.read_text())
+    assert doc["steps"][-1]["poses"] == count_poses(preset("tiny"))["valid"]
+    cov = doc["coverage"]["benchmark"]["pruned_all_frames"]
+    assert cov["frames"] > 1000 and 0.0 <= cov["within_5cm"] <= cov["within_10cm"] <= 1.0
