@@ -11,7 +11,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any
 
 from services.cli.errors import CliError
 
@@ -21,14 +21,12 @@ def register(sub: Any) -> None:
         "run",
         help="estimate 3D poses in a sequence through the job pipeline and write the result JSON",
         description=(
-            "Store the sequence, create a job, run it on Celery workers (unless --workers 0, local ones are "
-            "started and stopped: a stage-1 pool using all cores at a lower priority and one process for the "
-            "trajectory stage, which follows stage 1 frame by frame), show progress, and write the result "
-            "JSON. Uses the embedded default (SQLite database and broker under POSETRELLIS_HOME) unless "
-            "POSETRELLIS_DATABASE_URL / POSETRELLIS_BROKER_URL point elsewhere. The voxel lookup and the "
-            "empty-scene estimate of the sequence are made while the pool starts and kept in "
-            "POSETRELLIS_HOME/cache, where the next run on the same rig or sequence finds them "
-            "(POSETRELLIS_WARM_CACHE=0: not kept)."
+            "Store the sequence, create a job, run it on Celery workers (a local pool using all cores is started "
+            "and stopped unless --workers 0), show progress, and write the result JSON. Uses the embedded default "
+            "(SQLite database and broker under POSETRELLIS_HOME) unless POSETRELLIS_DATABASE_URL / "
+            "POSETRELLIS_BROKER_URL point elsewhere. The voxel lookup and the empty-scene estimate of the "
+            "sequence are made while the pool starts and kept in POSETRELLIS_HOME/cache, where the next run on "
+            "the same rig or sequence finds them (POSETRELLIS_WARM_CACHE=0: not kept)."
         ),
     )
     r.add_argument("sequence", metavar="SEQUENCE", help="sequence directory or .zip / .tar.gz of one")
@@ -48,11 +46,7 @@ def register(sub: Any) -> None:
     )
     r.add_argument("--out", required=True, metavar="RESULT.json", help="where to write the result document")
     r.add_argument(
-        "--workers",
-        type=int,
-        default=os.cpu_count() or 1,
-        help="local stage-1 worker processes, beside one for the trajectory stage (default: all cores; 0: "
-        "use running workers)",
+        "--workers", type=int, default=os.cpu_count() or 1, help="local worker processes (0: use running workers)"
     )
     r.add_argument(
         "--chunk-size",
@@ -199,21 +193,11 @@ def _env(settings: Any) -> dict[str, str]:
 _POOLS = itertools.count()
 
 
-def start_local_workers(
-    settings: Any,
-    n: int,
-    library: str | None = None,
-    queues: str = "frames,trajectory",
-    nice: int = 0,
-    prefix: str = "local",
-) -> tuple[subprocess.Popen[bytes], Path]:
-    """A local worker pool of ``n`` processes on ``queues`` (both job queues by default); its log goes to
-    ``$POSETRELLIS_HOME/logs``. ``nice``: the pool runs that much below this process's priority.
+def start_local_workers(settings: Any, n: int, library: str | None = None) -> tuple[subprocess.Popen[bytes], Path]:
+    """A local worker pool of ``n`` processes on both queues; its log goes to ``$POSETRELLIS_HOME/logs``.
 
     With ``library``, the pool loads it once before forking (its processes share the mapping)."""
-    cmd = worker_command(queues, n, beat=False, loglevel="INFO", prefix=prefix)
-    if nice:
-        cmd = ["nice", "-n", str(nice), *cmd]
+    cmd = worker_command("frames,trajectory", n, beat=False, loglevel="INFO", prefix="local")
     logs = Path(settings.home) / "logs"
     logs.mkdir(parents=True, exist_ok=True)
     # a log of its own per pool: wait_ready looks for the pool's "ready", and a command that starts pools one
@@ -227,49 +211,6 @@ def start_local_workers(
     with log.open("ab") as fh:
         proc = subprocess.Popen(cmd, env=env, stdout=fh, stderr=fh, start_new_session=True)
     return proc, log
-
-
-STAGE_ONE_NICE = 10
-"""How far below the trajectory process ``posetrellis run`` runs its stage-1 pool: the trajectory stage is the
-job's serial path, so it takes a core whenever it has frames, and stage 1 fills every cycle it leaves."""
-
-
-class _LocalPools:
-    """``posetrellis run``'s local workers: ``n`` stage-1 processes (queue ``frames``, at
-    :data:`STAGE_ONE_NICE`) and one trajectory process (queue ``trajectory``), so that the serial trajectory
-    stage follows stage 1 from the first chunk on without taking a stage-1 process, and stage 1 runs on
-    every core; the trajectory process is started once the command's own start-up work is done."""
-
-    SPECS: ClassVar[dict[str, tuple[str, int, str]]] = {
-        "frames": ("frames", STAGE_ONE_NICE, "local"),
-        "trajectory": ("trajectory", 0, "localtraj"),
-    }
-
-    def __init__(self, settings: Any, n: int, library: str | None) -> None:
-        self.settings, self.n, self.library = settings, n, library
-        self.pools: dict[str, tuple[subprocess.Popen[bytes], Path]] = {}
-        self.stopping = False
-
-    def start(self, kind: str) -> None:
-        queues, nice, prefix = self.SPECS[kind]
-        n = self.n if kind == "frames" else 1
-        self.pools[kind] = start_local_workers(self.settings, n, self.library, queues, nice, prefix)
-
-    def logs(self) -> str:
-        return ", ".join(str(log) for _, log in self.pools.values())
-
-    def exited(self) -> list[str]:
-        return [kind for kind, (proc, _) in self.pools.items() if proc.poll() is not None]
-
-    def ask_stop(self) -> None:
-        for proc, _ in self.pools.values():
-            if proc.poll() is None:
-                proc.send_signal(signal.SIGTERM)
-        self.stopping = True
-
-    def stop(self) -> None:
-        for proc, _ in self.pools.values():
-            stop_local_workers(proc, signalled=self.stopping)
 
 
 def wait_ready(proc: subprocess.Popen[bytes], log: Path, timeout: float = 120.0) -> None:
@@ -330,9 +271,8 @@ def _run(args: argparse.Namespace) -> int:
     upgrade_database(settings.database_url)
     # started before the sequence is stored: its imports (seconds) run beside the storing, the job's creation
     # and this process's making of the voxel lookup and the empty scene, which its warm-up then loads
-    pools = _LocalPools(settings, args.workers, config.library) if args.workers > 0 else None
-    if pools is not None:
-        pools.start("frames")
+    proc, log = start_local_workers(settings, args.workers, config.library) if args.workers > 0 else (None, None)
+    stopping = False
     try:
         # imported once the pool is starting (a second or more of this process's start-up)
         from tqdm import tqdm
@@ -360,23 +300,17 @@ def _run(args: argparse.Namespace) -> int:
         marks.mark("job created")
         with transaction(settings.database_url) as s:
             submit.enqueue(s, app, job_id)
-        if pools is not None:
-            # for the trajectory process, which takes no stage-1 work: it follows the first chunk's frames as they
-            # are stored instead of starting when that chunk ends
-            submit.enqueue_trajectory(app, job_id)
         marks.mark("enqueued")
-        if pools is not None and use_warm_cache(settings):
+        if proc is not None and use_warm_cache(settings):
             # the pool is still importing: the lookup and the empty scene are made here meanwhile and kept in
             # $POSETRELLIS_HOME/cache, where the pool's warm-up (or its first chunks) waits for them and loads them
             with contextlib.suppress(ValueError, OSError):  # the job's tasks will fail it with the reason
                 prepare_sequence(str(stored.path), config)
             marks.mark("prepared")
-        if pools is not None:
-            # not needed before the first chunk's first frames: its imports would have slowed the above
-            pools.start("trajectory")
         bar = tqdm(total=1, desc=f"job {job_id}", unit="frame", file=sys.stderr, disable=None)
 
         def progress(status: dict[str, Any]) -> None:
+            nonlocal proc, log, stopping
             total = 2 * max(status["frames_total"], 1)
             bar.total = total
             bar.n = status["frames_detected"] + status["frames_tracked"]
@@ -384,35 +318,29 @@ def _run(args: argparse.Namespace) -> int:
                 f"{status['stage']}: {status['frames_detected']} detected, {status['frames_tracked']} tracked"
             )
             bar.refresh()
-            if pools is None:
+            if proc is None:
                 return
-            exited = pools.exited()
-            # asked to stop, a pool exits once its tasks are done (the stage-1 pool first); work that comes back
-            # then waits for the other to exit too
-            if exited and (not pools.stopping or len(exited) == len(pools.pools)):
+            if proc.poll() is not None:
                 with transaction(settings.database_url) as s:
                     finished = job_status.job_status(s, job_id)["status"] in ("done", "failed")
                 if finished:
                     return
-                if not pools.stopping:
-                    proc, log = pools.pools[exited[0]]
+                if not stopping:
                     raise CliError(
                         f"the local worker pool exited with code {proc.returncode} (log: {log}); job {job_id} is "
                         "unfinished"
                     )
-                # they stopped on our word and work came back (a task retried, a message sent again): new pools
-                pools.stop()
-                pools.stopping = False
-                for kind in pools.SPECS:
-                    pools.start(kind)
+                # it stopped on our word and work came back (a task retried, a message sent again): a new pool
+                proc, log = start_local_workers(settings, args.workers, config.library)
+                stopping = False
                 marks.mark("pool started again")
-            elif not pools.stopping:
+            elif not stopping:
                 with transaction(settings.database_url) as s:
                     stopping = repo.last_work_held(s, job_id)
                 if stopping:
                     # Celery's warm shutdown takes seconds (polling loops, threads' sleeps): it goes on while the
                     # last tasks, which it lets finish, finish the job
-                    pools.ask_stop()
+                    proc.send_signal(signal.SIGTERM)
                     marks.mark("pool asked to stop")
 
         status = job_status.wait(settings, app, job_id, progress, poll=0.1, timeout=args.timeout)
@@ -425,11 +353,11 @@ def _run(args: argparse.Namespace) -> int:
             write_json(args.out, doc)
             marks.mark("result written")
     finally:
-        if pools is not None:
-            pools.stop()
+        if proc is not None:
+            stop_local_workers(proc, signalled=stopping)
             marks.mark("pool stopped")
     if status["status"] == "failed":
-        raise CliError(f"job {job_id} failed: {status['error']}" + (f" (worker logs: {pools.logs()})" if pools else ""))
+        raise CliError(f"job {job_id} failed: {status['error']}" + (f" (worker log: {log})" if log else ""))
     s = doc["summary"]
 
     def fmt(v: float | None) -> str:
@@ -451,8 +379,7 @@ def _run(args: argparse.Namespace) -> int:
         )
     print(f"result written to {args.out}")
     if args.timeline:
-        processes = args.workers + 1 if args.workers else None
-        write_timeline(settings, [job_id], marks, "enqueued", "job done", processes, args.timeline)
+        write_timeline(settings, [job_id], marks, "enqueued", "job done", args.workers or None, args.timeline)
     if args.debug_dir:
         for path in write_texture_debug(settings, job_id, Path(args.debug_dir)):
             print(f"wrote {path}")

@@ -213,17 +213,14 @@ def test_embedded_run_command_matches_the_direct_result(tmp_path, scene):
     done = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=400)
     assert done.returncode == 0, done.stderr[-3000:]
     assert "result written to" in done.stdout and "CPU of the command and its pool" in done.stdout
-    # the timeline: both chunks on the stage-1 processes, the trajectory stage's runs on a process of its own,
-    # all between the marks
+    # the timeline: both chunks and the trajectory stage's runs on the pool's processes, between the marks
     timeline = json.loads((tmp_path / "timeline.json").read_text())
     marks, spans = timeline["marks"], timeline["spans"]
     assert sorted(s["chunk"] for s in spans if s["kind"] == "detect") == [0, 1]
     assert sum(s["frames"] for s in spans if s["kind"] == "trajectory") == FRAMES
-    by_kind = {k: {s["worker"] for s in spans if s["kind"] == k} for k in ("detect", "trajectory")}
-    assert len(by_kind["trajectory"]) == 1 and not by_kind["trajectory"] & by_kind["detect"]
     assert all(marks["enqueued"] <= s["start"] <= s["end"] <= marks["job done"] for s in spans)
     # the result is written as soon as the job is done, while the pool stops
-    assert marks["job done"] <= marks["result written"] <= marks["pool stopped"] and len(timeline["use"]) == 3
+    assert marks["job done"] <= marks["result written"] <= marks["pool stopped"] and len(timeline["use"]) == 2
     assert marks["enqueued"] <= marks["prepared"] <= marks["job done"]
     doc = json.loads(out.read_text())
     assert doc["config"]["preprocess"]["chunk_frames"] == 10 and doc["config"]["stages"] == ["preprocess", "track"]
