@@ -119,7 +119,10 @@ def _models(
     for c in range(lookup.n_cameras):
         model = CameraBackground(config, lookup.shapes[c])
         img = estimate[c]
-        model.seed(list(own[c]) if img is None else [img])
+        if img is None:
+            model.seed(list(own[c]))
+        else:
+            model.seed([img], estimated=True)
         models.append(model)
     return models
 
