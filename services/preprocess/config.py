@@ -72,7 +72,9 @@ class PreprocessConfig:
         repeating it teaches no variance and the model ends at its floor, where the sensor noise and
         JPEG of a textured floor, which models seeded with real empty frames learn, are foreground
         (speckle that the closing joins into blobs). The samples differ from their median by about
-        3-6 grey levels (robust standard deviation) on ``train`` and ``station12``.
+        3-6 grey levels (robust standard deviation) on ``train`` and ``station12``. Chosen on three
+        capture-kind ``train`` sequences: 15 missed 3 of 559 person-frames, 6 (the floor before) 22,
+        10 and 25 missed 5 (docs/benchmarks.md, capture-kind scenes without empty-scene frames).
     illumination_compensation : bool
         Divide each frame by its per-channel gain against the seed image (median of pixel ratios)
         before subtraction, so that global brightness changes are not foreground.

@@ -348,13 +348,14 @@ def _merge_shallow(
 
 
 def head_top(body: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig) -> float:
-    """The top of a body's head, metres: the highest point of its height map opened with a disc.
+    """The top of a body's head, metres: the apex of the highest part of its height map that is disc-wide.
 
     The height map (the highest voxel of each floor column) is opened (a grey erosion, then a
     dilation) with a disc ``head_top_width_m`` wide, so that what is narrower than the disc in the
     floor plane, a hand or an arm raised above the head, does not count; the head and shoulders
-    are wider. With ``head_top_width_m`` = 0, or a body narrower than the disc everywhere, it is
-    the top of the highest voxel.
+    are wider. The head top is the highest voxel of the columns where the opened map is highest
+    (the opening rounds the dome of a head down by a voxel or two). With ``head_top_width_m`` = 0,
+    or a body narrower than the disc everywhere, it is the top of the highest voxel.
     """
     vs = grid.voxel_size
     k_top = int(body[:, 2].max())
@@ -365,9 +366,11 @@ def head_top(body: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig) 
         r = d // 2
         padded = np.pad(top.astype(np.float32), r, constant_values=-1.0)
         disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
-        opened = float(np.asarray(cv2.morphologyEx(padded, cv2.MORPH_OPEN, disc)).max())
-        if opened >= 0:
-            k_top = int(opened)
+        opened = np.asarray(cv2.morphologyEx(padded, cv2.MORPH_OPEN, disc))[r:-r, r:-r]
+        level = float(opened.max())
+        if level >= 0:
+            # the apex over the highest part that is disc-wide: the opening rounds a dome's top down
+            k_top = int(top[opened >= level].max())
     return float(grid.origin[2] + vs * (k_top + 1))
 
 
