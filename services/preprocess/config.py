@@ -186,9 +186,11 @@ class PreprocessConfig:
     upper_body_m : float
         The position of a person is the centroid of the voxels within this distance below its head top.
     head_top_width_m : float
-        The head top: the highest point of the person's height map opened with a disc this wide, so
-        that a raised hand or arm (narrower than the disc) does not count (0: the highest voxel). It is
-        the top that ``max_person_top_m`` tests and the position's ``upper_body_m`` counts from.
+        The head top is found on the person's height map opened with a disc this wide, so that a
+        raised hand or arm (narrower than the disc) does not count (0: the highest voxel):
+        ``max_person_top_m`` tests the opened map's highest value, the position's ``upper_body_m``
+        counts from the apex of the columns where it is highest
+        (:func:`services.preprocess.people.head_top`).
 
     Regions of interest
     -------------------

@@ -347,15 +347,17 @@ def _merge_shallow(
     return [np.concatenate(v) for _, v in sorted(out.items())]
 
 
-def head_top(body: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig) -> float:
+def head_top(body: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig, apex: bool = True) -> float:
     """The top of a body's head, metres: the apex of the highest part of its height map that is disc-wide.
 
     The height map (the highest voxel of each floor column) is opened (a grey erosion, then a
     dilation) with a disc ``head_top_width_m`` wide, so that what is narrower than the disc in the
     floor plane, a hand or an arm raised above the head, does not count; the head and shoulders
-    are wider. The head top is the highest voxel of the columns where the opened map is highest
-    (the opening rounds the dome of a head down by a voxel or two). With ``head_top_width_m`` = 0,
-    or a body narrower than the disc everywhere, it is the top of the highest voxel.
+    are wider. With ``apex`` (the position's reference) the head top is the highest voxel of the
+    columns where the opened map is highest (the opening rounds the dome of a head down by a voxel
+    or two; a hand held just over the head is that apex), else (``max_person_top_m``'s test) the
+    opened map's highest value. With ``head_top_width_m`` = 0, or a body narrower than the disc
+    everywhere, it is the top of the highest voxel.
     """
     vs = grid.voxel_size
     k_top = int(body[:, 2].max())
@@ -370,7 +372,7 @@ def head_top(body: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig) 
         level = float(opened.max())
         if level >= 0:
             # the apex over the highest part that is disc-wide: the opening rounds a dome's top down
-            k_top = int(top[opened >= level].max())
+            k_top = int(top[opened >= level].max()) if apex else int(level)
     return float(grid.origin[2] + vs * (k_top + 1))
 
 
@@ -702,7 +704,7 @@ def find_people(
             ):
                 pieces.append(body)
                 continue
-            if head_top(body, grid, config) > config.max_person_top_m + 1e-9:
+            if head_top(body, grid, config, apex=False) > config.max_person_top_m + 1e-9:
                 continue
             bodies.append(body)
     if not bodies:
