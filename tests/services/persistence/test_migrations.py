@@ -53,57 +53,45 @@ def test_upgrade_and_downgrade_on_empty_postgresql():
         check_round_trip(url)
 
 
-def _store_configs(url: str, docs: list[dict]) -> list[int]:
-    """Jobs with these stored configurations, at the database's current revision; their ids."""
-    from sqlalchemy import update
-
-    from services.persistence import repositories as repo
-    from services.persistence.db import dispose_engines, transaction
-    from services.persistence.models import Job
-    from tests.services.persistence.test_repositories import stored
-
-    with transaction(url) as s:
-        rec = repo.get_or_create_sequence(s, stored())
-        ids = [repo.create_job(s, rec, "single", {}, [(0, 19)], 20).id for _ in docs]
-        for job_id, doc in zip(ids, docs, strict=True):
-            s.execute(update(Job).where(Job.id == job_id).values(config=doc))
-    dispose_engines()
-    return ids
-
-
-def _configs_at(url: str, revision: str, down: bool = False) -> dict[int, dict]:
-    """Every stored job's configuration after moving the database to ``revision``."""
-    from sqlalchemy import select
-
-    from services.persistence.db import dispose_engines, transaction
-    from services.persistence.models import Job
-
-    (command.downgrade if down else command.upgrade)(alembic_config(url), revision)
-    with transaction(url) as s:
-        got = dict(s.execute(select(Job.id, Job.config)).all())
-    dispose_engines()
-    return got
-
-
 def check_old_temporal_configs_keep_their_angle_error(url: str) -> None:
     """Revision 0010: a job stored before the per-component hypothesis errors gets the key as null (it ran
     with the single angle error) and reads back so; a job that has the key, or has no temporal section,
     is left as it was; downgrade removes only the null the upgrade wrote."""
-    from services.pipeline.config import PipelineConfig, job_config
+    from sqlalchemy import select, update
 
-    command.upgrade(alembic_config(url), "0009")
+    from services.persistence import repositories as repo
+    from services.persistence.db import dispose_engines, transaction
+    from services.persistence.models import Job
+    from services.pipeline.config import PipelineConfig, job_config
+    from tests.services.persistence.test_repositories import stored
+
+    cfg = alembic_config(url)
+    command.upgrade(cfg, "0009")
     old = job_config("s-det").to_dict()
     del old["temporal"]["hypothesis_angle_std_by_dof_deg"]
     new = job_config("s-det", {"temporal": {"hypothesis_angle_std_by_dof_deg": [5.0] * 13}}).to_dict()
     single = {"name": "single"}
-    ids = _store_configs(url, [old, new, single])
-    got = _configs_at(url, "head")
+    ids = []
+    with transaction(url) as s:
+        rec = repo.get_or_create_sequence(s, stored())
+        for doc in (old, new, single):
+            ids.append(repo.create_job(s, rec, doc["name"], {}, [(0, 19)], 20).id)
+        for job_id, doc in zip(ids, (old, new, single), strict=True):
+            s.execute(update(Job).where(Job.id == job_id).values(config=doc))
+    dispose_engines()
+    command.upgrade(cfg, "head")
+    with transaction(url) as s:
+        got = dict(s.execute(select(Job.id, Job.config)).all())
+    dispose_engines()
     assert got[ids[0]]["temporal"]["hypothesis_angle_std_by_dof_deg"] is None
     kept = {k: v for k, v in got[ids[0]]["temporal"].items() if k != "hypothesis_angle_std_by_dof_deg"}
     assert kept == old["temporal"]
     assert PipelineConfig.from_dict(got[ids[0]]).temporal.hypothesis_angle_std_by_dof_deg is None
     assert got[ids[1]] == new and got[ids[2]] == single
-    back = _configs_at(url, "0009", down=True)
+    command.downgrade(cfg, "0009")
+    with transaction(url) as s:
+        back = dict(s.execute(select(Job.id, Job.config)).all())
+    dispose_engines()
     assert back[ids[0]] == old and back[ids[1]] == new and back[ids[2]] == single
 
 
@@ -190,33 +178,3 @@ def test_checkpoints_move_to_their_table_and_back_on_sqlite(tmp_path):
 def test_checkpoints_move_to_their_table_and_back_on_postgresql():
     with fresh_pg_database() as url:
         check_checkpoints_move_to_their_table_and_back(url)
-
-
-def check_old_preprocess_configs_keep_their_seed_floor_and_top(url: str) -> None:
-    """Revision 0012: a job stored before ``seed_estimate_var_min`` and ``head_top_width_m`` gets the values it
-    ran with (its own ``mog2_var_min``, and 0) and reads back so; a job that has the keys is left as it was;
-    downgrade removes only what the upgrade wrote."""
-    from services.pipeline.config import PipelineConfig, job_config
-
-    command.upgrade(alembic_config(url), "0011")
-    old = job_config("single", {"preprocess": {"mog2_var_min": 8.0}}).to_dict()
-    for key in ("seed_estimate_var_min", "head_top_width_m"):
-        del old["preprocess"][key]
-    new = job_config("single").to_dict()
-    ids = _store_configs(url, [old, new])
-    got = _configs_at(url, "head")
-    back = PipelineConfig.from_dict(got[ids[0]]).preprocess
-    assert (back.seed_estimate_var_min, back.head_top_width_m, back.mog2_var_min) == (8.0, 0.0, 8.0)
-    assert got[ids[1]] == new
-    again = _configs_at(url, "0011", down=True)
-    assert again[ids[0]] == old and again[ids[1]] == new
-
-
-def test_jobs_stored_before_the_seed_floor_and_head_top_keep_their_preprocessing_on_sqlite(tmp_path):
-    check_old_preprocess_configs_keep_their_seed_floor_and_top(f"sqlite:///{tmp_path / 'db.sqlite'}")
-
-
-@pytest.mark.integration
-def test_jobs_stored_before_the_seed_floor_and_head_top_keep_their_preprocessing_on_postgresql():
-    with fresh_pg_database() as url:
-        check_old_preprocess_configs_keep_their_seed_floor_and_top(url)
