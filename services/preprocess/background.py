@@ -3,9 +3,7 @@
 Robustness measures, each a parameter of :class:`~services.preprocess.config.PreprocessConfig`:
 
 * the model is seeded with empty-scene frames (``background/``) or, without them, with the
-  empty scene estimated from frames spread over the sequence, so that it starts without the people
-  (a model seeded with the estimate, one noise-free image, gets the variance floor
-  ``seed_estimate_var_min``: what the sensor noise would have taught it);
+  per-pixel median of frames spread over the sequence, so that it starts without the people;
 * each frame is divided by its per-channel gain against the seed image (the median of the pixel
   ratios on a sparse grid), so that a global change of illumination is not foreground; pixels
   that the change saturated (or blackened) cannot be restored and are not foreground either;
@@ -320,19 +318,10 @@ class CameraBackground:
                     img = np.asarray(cv2.divide(img, cv2.merge([field, field, field]), dtype=cv2.CV_8U), dtype=np.uint8)
         return img
 
-    def seed(self, images: Sequence[NDArray[np.uint8]], estimated: bool = False) -> None:
-        """Teach the model an empty scene: ``seed_repeats`` images, cycling through ``images`` (full size).
-
-        ``estimated``: the images are the empty scene estimated from the sequence (one noise-free
-        image), and the model's variance floor is ``seed_estimate_var_min`` instead of ``mog2_var_min``
-        (the sensor noise the estimate cannot teach).
-        """
+    def seed(self, images: Sequence[NDArray[np.uint8]]) -> None:
+        """Teach the model an empty scene: ``seed_repeats`` images, cycling through ``images`` (full size)."""
         if not images:
             return
-        if estimated:
-            var_min = self.config.seed_estimate_var_min
-            self.subtractor.setVarMin(var_min)
-            self.subtractor.setVarMax(max(self.config.mog2_var_init, var_min) * 5.0)
         small = [to_processing(im, self.shape) for im in images]
         self.reference = np.mean(np.stack(small).astype(np.float32), axis=0)
         for n in range(self.config.seed_repeats):

@@ -66,15 +66,6 @@ class PreprocessConfig:
         changed from each neighbouring sample.
     seed_repeats : int
         How many images (background frames cycled, or the median repeated) seed the model.
-    seed_estimate_var_min : float
-        MOG2's smallest variance (grey levels squared) in the models seeded with the estimated empty
-        scene instead of ``mog2_var_min``: the estimate is one noise-free image (a median), so
-        repeating it teaches no variance and the model ends at its floor, where the sensor noise and
-        JPEG of a textured floor, which models seeded with real empty frames learn, are foreground
-        (speckle that the closing joins into blobs). The samples differ from their median by about
-        3-6 grey levels (robust standard deviation) on ``train`` and ``station12``. Chosen on three
-        capture-kind ``train`` sequences: 15 missed 3 of 559 person-frames, 6 (the floor before) 22,
-        10 and 25 missed 5 (docs/benchmarks.md, capture-kind scenes without empty-scene frames).
     illumination_compensation : bool
         Divide each frame by its per-channel gain against the seed image (median of pixel ratios)
         before subtraction, so that global brightness changes are not foreground.
@@ -166,10 +157,8 @@ class PreprocessConfig:
     min_person_height_m : float
         Vertical extent a component needs.
     min_person_top_m, max_person_top_m : float
-        Heights above the ground between which its highest voxel's top (``min_person_top_m``) and its
-        head top (``max_person_top_m``, see ``head_top_width_m``) must lie (a component whose head top
-        reaches the top of the grid is a phantom from cones of distant clutter, or no person; a hand
-        raised above the head may reach it).
+        Heights above the ground between which its highest voxel's top must lie (a component reaching
+        the top of the grid is a phantom from cones of distant clutter, or no person).
     min_person_volume_m3 : float
         Volume it needs (``ceil(volume / voxel_size_m ** 3)`` voxels).
     max_person_volume_m3 : float
@@ -184,13 +173,7 @@ class PreprocessConfig:
     merge_distance_m : float
         Detections closer than this in the floor plane are joined (one person in pieces; 0: never).
     upper_body_m : float
-        The position of a person is the centroid of the voxels within this distance below its head top.
-    head_top_width_m : float
-        The head top is found on the person's height map opened with a disc this wide, so that a
-        raised hand or arm (narrower than the disc) does not count (0: the highest voxel):
-        ``max_person_top_m`` tests the opened map's highest value, the position's ``upper_body_m``
-        counts from the apex of the columns where it is highest
-        (:func:`services.preprocess.people.head_top`).
+        The position of a person is the centroid of the voxels within this distance below its highest voxel.
 
     Regions of interest
     -------------------
@@ -248,7 +231,6 @@ class PreprocessConfig:
     seed_change_level: float = 20.0
     seed_static_fraction: float = 0.03
     seed_repeats: int = 12
-    seed_estimate_var_min: float = 15.0
     illumination_compensation: bool = True
     gain_stride_px: int = 6
     local_gain_block_px: int = 20
@@ -297,7 +279,6 @@ class PreprocessConfig:
     grid_side_margin_m: float = 0.3
     merge_distance_m: float = 0.4
     upper_body_m: float = 0.9
-    head_top_width_m: float = 0.15
     # regions of interest
     roi_margin: float = 0.15
     scale_mode: str = "pixels_per_metre"
@@ -349,7 +330,6 @@ class PreprocessConfig:
         need(self.seed_change_level >= 0, "seed_change_level", ">= 0")
         need(0 <= self.seed_static_fraction <= 1, "seed_static_fraction", "in [0, 1]")
         need(self.seed_repeats >= 1, "seed_repeats", ">= 1")
-        need(self.seed_estimate_var_min > 0, "seed_estimate_var_min", "> 0")
         need(self.gain_stride_px >= 1, "gain_stride_px", ">= 1")
         need(self.local_gain_block_px == 0 or self.local_gain_block_px >= 2, "local_gain_block_px", "0 or >= 2")
         need(
@@ -421,7 +401,6 @@ class PreprocessConfig:
         need(self.merge_distance_m >= 0, "merge_distance_m", ">= 0")
         need(self.grid_side_margin_m >= 0, "grid_side_margin_m", ">= 0")
         need(self.upper_body_m > 0, "upper_body_m", "> 0")
-        need(self.head_top_width_m >= 0, "head_top_width_m", ">= 0")
         need(self.roi_margin >= 0, "roi_margin", ">= 0")
         need(self.scale_mode in SCALE_MODES, "scale_mode", f"one of {', '.join(SCALE_MODES)}")
         need(self.target_pixels_per_metre > 0, "target_pixels_per_metre", "> 0")

@@ -119,10 +119,7 @@ def _models(
     for c in range(lookup.n_cameras):
         model = CameraBackground(config, lookup.shapes[c])
         img = estimate[c]
-        if img is None:
-            model.seed(list(own[c]))
-        else:
-            model.seed([img], estimated=True)
+        model.seed(list(own[c]) if img is None else [img])
         models.append(model)
     return models
 

@@ -28,9 +28,7 @@
    ``torso_open_m`` so that arms do not join torsos (a raised hand has a peak and a dip, but no
    torso under it).
 7. A person is tall enough (``min_person_height_m`` of vertical extent above ``body_min_z_m``),
-   reaches high enough (``min_person_top_m``, its highest voxel) but not too high
-   (``max_person_top_m``, its head top: :func:`head_top`, so that a hand raised above the head
-   does not count) and is big
+   reaches high enough but not too high (``min_person_top_m``, ``max_person_top_m``) and is big
    enough (``min_person_volume_m3``). Smaller pieces standing under a person (legs cut off by a
    gap in the masks) join it, and so do the voxels below ``body_min_z_m`` within
    ``foot_margin_m`` of its footprint (its legs and feet), for its bounding box and improved masks.
@@ -47,9 +45,8 @@
 9. Detections whose positions are closer than ``merge_distance_m`` in the floor plane are one
    person in pieces: they are joined, keeping the biggest body's position.
 
-Position: the per-axis median of the person's voxels within ``upper_body_m`` below its head top
-(:func:`head_top`; the upper body, without a hand raised above the head). The median keeps the
-arms from pulling it sideways; for the 13-DOF model
+Position: the per-axis median of the person's voxels within ``upper_body_m`` below its highest
+voxel (the upper body). The median keeps the arms from pulling it sideways; for the 13-DOF model
 (torso centre 0.54 m below the top of the head) and for a whole standing person alike it lies
 within a few centimetres of the torso centre.
 """
@@ -347,43 +344,13 @@ def _merge_shallow(
     return [np.concatenate(v) for _, v in sorted(out.items())]
 
 
-def head_top(body: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig, apex: bool = True) -> float:
-    """The top of a body's head, metres: the apex of the highest part of its height map that is disc-wide.
-
-    The height map (the highest voxel of each floor column) is opened (a grey erosion, then a
-    dilation) with a disc ``head_top_width_m`` wide, so that what is narrower than the disc in the
-    floor plane, a hand or an arm raised above the head, does not count; the head and shoulders
-    are wider. With ``apex`` (the position's reference) the head top is the highest voxel of the
-    columns where the opened map is highest (the opening rounds the dome of a head down by a voxel
-    or two; a hand held just over the head is that apex), else (``max_person_top_m``'s test) the
-    opened map's highest value. With ``head_top_width_m`` = 0, or a body narrower than the disc
-    everywhere, it is the top of the highest voxel.
-    """
-    vs = grid.voxel_size
-    k_top = int(body[:, 2].max())
-    d = round(config.head_top_width_m / vs)
-    if d >= 2:
-        d |= 1
-        top, _ = _top_map(body)
-        r = d // 2
-        padded = np.pad(top.astype(np.float32), r, constant_values=-1.0)
-        disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (d, d))
-        opened = np.asarray(cv2.morphologyEx(padded, cv2.MORPH_OPEN, disc))[r:-r, r:-r]
-        level = float(opened.max())
-        if level >= 0:
-            # the apex over the highest part that is disc-wide: the opening rounds a dome's top down
-            k_top = int(top[opened >= level].max()) if apex else int(level)
-    return float(grid.origin[2] + vs * (k_top + 1))
-
-
 def _describe(
     ijk: NDArray[np.intp], body: NDArray[np.intp], grid: VoxelGrid, config: PreprocessConfig
 ) -> PersonDetection:
     vs = grid.voxel_size
     z_top = float(grid.origin[2] + vs * (body[:, 2].max() + 1))
-    z_head = head_top(body, grid, config)
     centers = grid.centers(body)
-    upper_body = centers[(centers[:, 2] >= z_head - config.upper_body_m) & (centers[:, 2] <= z_head)]
+    upper_body = centers[centers[:, 2] >= z_top - config.upper_body_m]
     return PersonDetection(
         id=-1,
         position=np.median(upper_body, axis=0),
@@ -704,7 +671,7 @@ def find_people(
             ):
                 pieces.append(body)
                 continue
-            if head_top(body, grid, config, apex=False) > config.max_person_top_m + 1e-9:
+            if z_top > config.max_person_top_m + 1e-9:
                 continue
             bodies.append(body)
     if not bodies:

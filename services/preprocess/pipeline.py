@@ -311,7 +311,7 @@ def start_models(
     warm = idx[max(0, start - config.warmup_frames) : start]
     for c, cam in enumerate(rig.cameras):
         model = CameraBackground(config, lookup.shapes[c])
-        model.seed(seeds[cam.name], estimated=not (backgrounds and len(backgrounds.get(cam.name, []))))
+        model.seed(seeds[cam.name])
         for i in warm:
             model.learn(_read(read_frame, rig, cam.name, i))
         models[cam.name] = model

@@ -227,28 +227,3 @@ def test_with_the_local_gain_a_lamp_is_not_foreground_and_a_person_still_is(rng)
         floor = mask[~person].mean()
         assert (floor < expect_floor) if block else (floor > expect_floor), (block, floor)
         assert mask[person].mean() > 0.9
-
-
-def test_a_model_seeded_with_the_estimated_empty_scene_takes_the_sensor_noise_as_background(rng):
-    # the estimate is one noise-free image (a per-pixel median); the frames have the sensor noise of a
-    # camera (about 4 grey levels, correlated over neighbouring pixels as defocus and JPEG make it)
-    import cv2
-
-    base = rng.uniform(40, 200, size=(*SHAPE, 3)).astype(np.float32)
-    noise = cv2.GaussianBlur(rng.normal(0, 1, base.shape).astype(np.float32), (0, 0), 1.0)
-    img = base + noise * (4.0 / noise.std())
-    img[40:90, 60:80] = (30, 30, 200)
-    frame = np.clip(img, 0, 255).astype(np.uint8)
-    truth = np.zeros(SHAPE, bool)
-    truth[40:90, 60:80] = True
-    cfg = PreprocessConfig()
-    masks = {}
-    for estimated in (True, False):
-        model = CameraBackground(cfg, SHAPE)
-        model.seed([base.round().astype(np.uint8)], estimated=estimated)
-        masks[estimated] = model.foreground(model.prepare(frame))
-    iou = {k: (m & truth).sum() / (m | truth).sum() for k, m in masks.items()}
-    # with the noise floor seed_estimate_var_min: no speckle, the person whole
-    assert masks[True][~truth].mean() < 0.002 and iou[True] > 0.95, (masks[True][~truth].mean(), iou[True])
-    # at mog2_var_min (what repeating the estimate taught before): speckle, joined into blobs by the closing
-    assert masks[False][~truth].mean() > 0.01 and iou[False] < 0.85, (masks[False][~truth].mean(), iou[False])

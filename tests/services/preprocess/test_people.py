@@ -17,17 +17,17 @@ def _box(occ, lo, hi, grid=GRID):
     occ[a[0] : b[0] + 1, a[1] : b[1] + 1, a[2] : b[2] + 1] = True
 
 
-def _person(occ, x, y, top=1.75, legs=True, arm=None, grid=GRID):
+def _person(occ, x, y, top=1.75, legs=True, arm=None):
     """A blocky person: head, torso, legs (optional), an arm held out towards ``arm`` (dx, dy, z)."""
-    _box(occ, [x - 0.09, y - 0.09, top - 0.24], [x + 0.09, y + 0.09, top], grid)
-    _box(occ, [x - 0.18, y - 0.12, top - 0.82], [x + 0.18, y + 0.12, top - 0.25], grid)
+    _box(occ, [x - 0.09, y - 0.09, top - 0.24], [x + 0.09, y + 0.09, top])
+    _box(occ, [x - 0.18, y - 0.12, top - 0.82], [x + 0.18, y + 0.12, top - 0.25])
     if legs:
-        _box(occ, [x - 0.15, y - 0.1, 0.0], [x + 0.15, y + 0.1, top - 0.8], grid)
+        _box(occ, [x - 0.15, y - 0.1, 0.0], [x + 0.15, y + 0.1, top - 0.8])
     if arm is not None:
         dx, dy, z = arm
         lo = np.minimum([x, y, z - 0.05], [x + dx, y + dy, z - 0.05]) - [0.04, 0.04, 0]
         hi = np.maximum([x, y, z + 0.05], [x + dx, y + dy, z + 0.05]) + np.array([0.04, 0.04, 0])
-        _box(occ, lo, hi, grid)
+        _box(occ, lo, hi)
 
 
 def test_separable_cube_morphology_equals_scipy(rng):
@@ -149,27 +149,3 @@ def test_pieces_of_one_person_closer_than_the_merge_distance_are_joined():
     assert p.detection.upper[0] == pytest.approx(0.45, abs=0.031)
     assert p.detection.n_voxels == len(p.voxels) == int(occ.sum())
     assert len(find_people(occ, GRID, PreprocessConfig(merge_distance_m=0.0))) == 2
-
-
-def test_a_hand_raised_above_the_grid_limit_is_no_head_but_a_wide_top_there_is():
-    from services.preprocess.people import head_top
-
-    grid = VoxelGrid.from_bounds((-2.0, 2.0, -2.0, 2.0, 0.0, 2.4), 0.03)
-    cfg = PreprocessConfig()
-    occ = np.zeros(grid.shape, dtype=bool)
-    _person(occ, 0.5, 0.2, grid=grid)
-    # an arm raised straight up beside the head, 9 cm thick, its hand reaching the top of the grid
-    _box(occ, [0.68, 0.155, 1.3], [0.77, 0.245, 2.4], grid=grid)
-    # something as wide as a person whose top is there too: a phantom (or a wall cut off by the grid)
-    _box(occ, [-1.2, -1.2, 0.5], [-0.8, -0.8, 2.4], grid=grid)
-    people = find_people(occ, grid, cfg)
-    assert len(people) == 1, [p.detection for p in people]
-    det = people[0].detection
-    # found, with its hand: the top of the highest voxel is the hand's ...
-    assert det.height_m == pytest.approx(2.4, abs=0.03)
-    # ... the head top (max_person_top_m = 2.35 tests it) is the head's, and the position counts from there
-    assert head_top(people[0].voxels, grid, cfg) == pytest.approx(1.75, abs=0.04)
-    np.testing.assert_allclose(det.position[:2], [0.5, 0.2], atol=0.03)
-    assert 1.75 - 0.65 < det.position[2] < 1.75 - 0.35
-    # the highest voxel, as before head_top_width_m: the person is dropped as too high
-    assert find_people(occ, grid, PreprocessConfig(head_top_width_m=0.0)) == []
