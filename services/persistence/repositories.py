@@ -878,13 +878,16 @@ def save_trajectory(
         values = {"state": None, "blob": encode_papf_state(state)}
     else:
         values = {"state": encode_state(state), "blob": None}
-    row = session.get(JobCheckpoint, job_id)
-    if row is None:
+    # replaced without reading the previous checkpoint (megabytes) back first
+    replaced = session.execute(
+        update(JobCheckpoint)
+        .where(JobCheckpoint.job_id == job_id)
+        .values(frames=frames_tracked, **values)
+        .execution_options(synchronize_session=False)
+    )
+    if not getattr(replaced, "rowcount", 0):
         session.add(JobCheckpoint(job_id=job_id, frames=frames_tracked, **values))
-    else:
-        row.frames = frames_tracked
-        row.state, row.blob = values["state"], values["blob"]
-    session.flush()
+        session.flush()
     session.execute(update(Job).where(Job.id == job_id).values(frames_tracked=frames_tracked, heartbeat_at=utcnow()))
 
 
